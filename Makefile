@@ -1,0 +1,41 @@
+# Every target installs what it needs into a local venv first (fresh machine: Python 3.11 + internet to PyPI).
+PY      ?= python3
+VENV    ?= .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+PRESET  ?= testbed
+RUN_DIR ?= runs/$(PRESET)
+SWEEP_ARGS ?=
+
+.PHONY: install test train eval-sweep bench demo kinetix clean
+
+$(STAMP): requirements.lock pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --disable-pip-version-check -r requirements.lock
+	$(BIN)/pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e . || \
+	  $(BIN)/pip install -q --disable-pip-version-check --no-deps -e .
+	touch $(STAMP)
+
+install: $(STAMP)
+
+## The README's test command.
+test: install
+	$(BIN)/python -m pytest -q
+
+## Base policy, Training-time RTC and ACNet with equal exposure (resumable; checkpoints in $(RUN_DIR)).
+train: install
+	$(BIN)/python -m acnet_jax.train --preset $(PRESET) --run-dir $(RUN_DIR)
+
+## Every scheme x delay -> experiments/results/<benchmark>/{sweep.csv,table.md,*.png}.
+eval-sweep: install
+	$(BIN)/python -m acnet_jax.sweep --preset $(PRESET) --run-dir $(RUN_DIR) $(SWEEP_ARGS)
+
+## Per-chunk latency, chunk rate, jerk and handoff per scheme -> experiments/results/bench/.
+bench: install
+	$(BIN)/python -m acnet_jax.bench --preset $(PRESET) --run-dir $(RUN_DIR)
+
+## The main job on the embedded default: train, then sweep.
+demo: train eval-sweep
+
+clean:
+	rm -rf $(VENV) runs

@@ -1,0 +1,169 @@
+"""Resumable train pipeline shared by every benchmark: demos -> chunk dataset -> base -> variants.
+
+Each stage writes one checkpoint in the run directory and is skipped when that checkpoint exists with
+the same config (delete it, or pass --force, to retrain). Checkpoints are not committed; the summary
+JSON (losses, timings, parameter counts) is.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import platform
+import subprocess
+import time
+
+import jax
+import numpy as np
+
+from acnet_jax import acnet as acnet_lib
+from acnet_jax import checkpoint, data, optim, train
+from acnet_jax.config import ModelConfig, to_dict
+from acnet_jax.presets import Preset
+
+
+def model_config(p: Preset, env) -> ModelConfig:
+    return ModelConfig(obs_dim=env.obs_dim, action_dim=env.action_dim, horizon=p.horizon, width=p.width,
+                       depth=p.depth, heads=p.heads, latent_tokens=p.latent_tokens,
+                       backbone_hidden=p.backbone_hidden)
+
+
+def run_config(p: Preset, cfg: ModelConfig) -> dict:
+    return {"preset": to_dict(p), "model": to_dict(cfg)}
+
+
+def provenance() -> dict:
+    """Commit, device and versions, written beside every result."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                check=False).stdout.strip() or "unknown"
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                    capture_output=True, text=True, check=False).stdout.strip())
+    except OSError:
+        commit, dirty = "unknown", False
+    dev = jax.devices()[0]
+    return {"commit": commit + ("+dirty" if dirty else ""), "device": f"{dev.platform}:{dev.device_kind}",
+            "num_devices": jax.device_count(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
+            "python": platform.python_version(), "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
+
+
+def _opt_to_dict(s: optim.AdamState) -> dict:
+    return {"step": s.step, "mu": s.mu, "nu": s.nu}
+
+
+def _opt_from_dict(d: dict) -> optim.AdamState:
+    return optim.AdamState(step=d["step"], mu=d["mu"], nu=d["nu"])
+
+
+@dataclasses.dataclass
+class Run:
+    """What the sweep needs: configs, normalisation and the policies of every scheme."""
+    preset: Preset
+    cfg: ModelConfig
+    stats: data.NormStats
+    base: dict
+    training_rtc: dict
+    acnet_frozen: dict
+    acnet_trainable: dict
+
+    def scheme_params(self, scheme: str) -> dict:
+        if scheme.startswith("acnet"):
+            policy = acnet_lib.merge(self.acnet_frozen, {"pool": self.acnet_trainable["pool"]})
+            return {"policy": policy, "acnet": self.acnet_trainable["acnet"]}
+        if scheme == "training_rtc":
+            return {"policy": self.training_rtc}
+        return {"policy": self.base}
+
+    def param_report(self) -> dict:
+        return acnet_lib.param_report(self.base, self.acnet_trainable["acnet"])
+
+
+STAGES = ("base24", "base", "training_rtc", "acnet")
+
+
+def _ckpt(run_dir, name) -> pathlib.Path:
+    return pathlib.Path(run_dir) / f"{name}.ckpt"
+
+
+def train_run(p: Preset, env, run_dir, demos_fn, seed: int = 0, force: bool = False, log=print) -> dict:
+    """Run (or resume) every stage; returns the summary dict (also written to run_dir/train_summary.json)."""
+    run_dir = pathlib.Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg = model_config(p, env)
+    rc = run_config(p, cfg)
+    if force:
+        for s in STAGES:
+            _ckpt(run_dir, s).unlink(missing_ok=True)
+    key = jax.random.key(seed)
+    kdemo, k1, k2, k3, k4 = jax.random.split(key, 5)
+    timings, hist = {}, {}
+
+    t0 = time.perf_counter()
+    demos = jax.device_get(demos_fn(env, kdemo, p.demos))
+    timings["demos_s"] = time.perf_counter() - t0
+    ds, stats = data.from_episodes(demos["obs"], demos["actions"], demos["valid"], p.horizon)
+    demo_success = float(np.mean(demos["success"]))
+    log(f"[data] {p.demos} demos ({demo_success:.2%} expert success), {ds.size} chunks, "
+        f"{timings['demos_s']:.1f}s")
+    norm = stats.to_dict()
+    tc = p.train
+
+    def stage(name, fn):
+        path = _ckpt(run_dir, name)
+        if path.exists():
+            params, _, _, extra = checkpoint.load(path, expected_config=rc)
+            log(f"[{name}] resumed from {path}")
+            hist[name] = extra.get("history", []) if extra else []
+            timings[f"{name}_s"] = (extra or {}).get("seconds", float("nan"))
+            return params
+        t = time.perf_counter()
+        params, h = fn()
+        timings[f"{name}_s"] = time.perf_counter() - t
+        hist[name] = h
+        checkpoint.save(path, params, rc, norm, extra={"history": h, "seconds": timings[f"{name}_s"]})
+        return params
+
+    def do_base24():
+        params, opt, h = train.stage_base(ds, cfg, p.flow, tc, k1, tc.base_epochs, log=log)
+        return {"params": params, "opt": _opt_to_dict(opt)}, h
+
+    b24 = stage("base24", do_base24)
+
+    def do_base():
+        params, _, h = train.stage_base(ds, cfg, p.flow, tc, k2, tc.extra_epochs, b24["params"],
+                                        _opt_from_dict(b24["opt"]), log, name="base+")
+        return {"params": params}, h
+
+    base = stage("base", do_base)["params"]
+    trtc = stage("training_rtc", lambda: (lambda r: ({"params": r[0]}, r[1]))(
+        train.stage_training_rtc(ds, b24["params"], cfg, p.flow, tc, k3, log)))["params"]
+
+    def do_acnet():
+        frozen, trainable, h = train.stage_acnet(ds, b24["params"], cfg, p.acnet, p.flow, tc, k4, log)
+        return {"trainable": trainable}, h
+
+    acn = stage("acnet", do_acnet)["trainable"]
+    run = Run(p, cfg, stats, base, trtc, acnet_lib.split(b24["params"])[0], acn)
+    summary = {"config": rc, "provenance": provenance(), "demos": {"episodes": p.demos, "chunks": ds.size,
+               "expert_success": demo_success}, "timings_s": timings, "params": run.param_report(),
+               "final_loss": {k: (v[-1]["loss"] if v else None) for k, v in hist.items()}}
+    (run_dir / "train_summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def load_run(p: Preset, env, run_dir) -> Run:
+    """Load every stage's checkpoint; a missing one raises naming the file and the command to make it."""
+    run_dir = pathlib.Path(run_dir)
+    cfg = model_config(p, env)
+    rc = run_config(p, cfg)
+    loaded = {}
+    for s in ("base24", "base", "training_rtc", "acnet"):
+        path = _ckpt(run_dir, s)
+        if not path.exists():
+            raise FileNotFoundError(f"missing checkpoint {path}: run `make train` (python -m acnet_jax.train) first")
+        loaded[s] = checkpoint.load(path, expected_config=rc)
+    params24, _, norm, _ = loaded["base24"]
+    return Run(p, cfg, data.NormStats.from_dict(norm), loaded["base"][0]["params"],
+               loaded["training_rtc"][0]["params"], acnet_lib.split(params24["params"])[0],
+               loaded["acnet"][0]["trainable"])

@@ -1,0 +1,57 @@
+"""Paper-style figures: success vs delay, and jerk traces with delayed intervals and chunk switches."""
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+STYLE = {"sync": ("k", ":"), "naive": ("tab:red", "-"), "rtc": ("tab:blue", "-"), "rtc_hard": ("tab:cyan", "--"),
+         "bid": ("tab:purple", "-"), "training_rtc": ("tab:orange", "-"), "acnet": ("tab:green", "-"),
+         "acnet_rtc": ("tab:olive", "--")}
+LABEL = {"sync": "Sync", "naive": "Naive Async", "rtc": "RTC", "rtc_hard": "RTC (hard mask)", "bid": "BID",
+         "training_rtc": "Training-RTC", "acnet": "ACNet", "acnet_rtc": "ACNet + RTC"}
+
+
+def success_vs_delay(rows: list[dict], path, title: str) -> None:
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for scheme in dict.fromkeys(r["scheme"] for r in rows):
+        rs = sorted((r for r in rows if r["scheme"] == scheme), key=lambda r: r["d"])
+        d = np.array([r["d"] for r in rs])
+        s = np.array([r["success"] for r in rs])
+        se = np.array([r["success_se"] for r in rs])
+        c, ls = STYLE.get(scheme, ("gray", "-"))
+        ax.errorbar(d, s, yerr=se, color=c, ls=ls, marker="o", ms=4, capsize=2, label=LABEL.get(scheme, scheme))
+    ax.set_xlabel("inference delay d (control steps)")
+    ax.set_ylabel("success rate")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def jerk_traces(traces: dict, e: int, d: int, path, title: str, steps: int = 50) -> None:
+    """traces: scheme -> (jerk (T-2,), valid (T,)). Gray: delayed intervals; dashed: chunk switches."""
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    n = steps
+    for c in range(0, n, e):
+        if d > 0:
+            ax.axvspan(c, min(c + d, n), color="0.88", lw=0)
+        if 0 < c + d < n:
+            ax.axvline(c + d, color="0.4", ls="--", lw=0.7)
+    for scheme, (jerk, valid) in traces.items():
+        j = np.asarray(jerk)[:n].astype(float)
+        j[~np.asarray(valid)[2:2 + len(j)]] = np.nan
+        col, ls = STYLE.get(scheme, ("gray", "-"))
+        ax.plot(np.arange(len(j)), j, color=col, ls=ls, lw=1.3, label=LABEL.get(scheme, scheme))
+    ax.set_xlim(0, n)
+    ax.set_xlabel("executed step")
+    ax.set_ylabel("jerk $J_t$")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

@@ -1,0 +1,1 @@
+"""Environments as unbatched pure functions (gymnax / mujoco_playground style), batched by `vmap`."""

@@ -1,0 +1,167 @@
+"""Kinetix (kinetix-env 3.0.2) levels behind the `envs.base` protocol, RTC benchmark settings.
+
+One fixed level per env: `reset` ignores its key and returns that level; the only randomness is the
+action noise N(0, sigma^2) added *before* clipping (motors to [-1, 1], thrusters to [0, 1]).
+Observation: Kinetix symbolic-flat (679-d for size-L levels). Action: 6-d continuous
+(4 motor bindings, 2 thruster bindings). Static params: size L (12 polygons, 4 circles, 6 joints,
+2 thrusters), frame skip 2 -- the shipped `l/` levels store exactly these. Smaller (s/m) user levels
+are padded up to L, so every level has the same obs/action shapes.
+
+Episode end (never auto-reset): the first nonzero sparse reward (Kinetix's own episode end: goal
+touched = +1, a "bad" shape touched = -1), a NaN in the physics state, or `max_steps` steps.
+success = Kinetix's `GoalR` at that end (the goal-contact flag of the first terminating physics
+sub-step), so the dense shaping term can never fake a success. After the end the state is frozen.
+
+PPO needs a reward, which the base protocol does not carry: `env.reward(timestep)` returns the
+Kinetix reward (sparse +-1 plus 0.1 * decrease of goal distance) of the step that produced it, 0 after
+the end. Kinetix has no Cartesian action, so `translational_dims` = the first two motor dims (jerk is
+then measured on motor commands).
+"""
+from __future__ import annotations
+
+import glob
+import os
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+import kinetix
+from kinetix.environment import ActionType, EnvParams, ObservationType, make_kinetix_env
+from kinetix.environment.env_state import EnvState
+from kinetix.environment.utils import static_env_params_from_size
+from kinetix.util.saving import expand_env_state, load_from_json_file
+
+from envs.base import TimeStep
+
+LEVEL_DIR = os.path.join(os.path.dirname(kinetix.__file__), "levels", "l")
+
+# The eight RTC benchmark levels kinetix-env ships (file names in kinetix/levels/l/).
+SHIPPED_LEVELS = (
+    "grasp_easy",
+    "hard_lunar_lander",
+    "mjc_half_cheetah",
+    "mjc_swimmer",
+    "mjc_walker",
+    "h17_unicycle",
+    "chain_lander",
+    "car_launch",
+)
+
+# Stand-ins for the four RTC levels not shipped (catapult, cartpole_thrust, catcher_v3, trampoline):
+# shipped L levels with a similar mechanic, chosen among those a random policy already solves
+# sometimes (so PPO gets a learning signal; random success measured in the module's report).
+SUBSTITUTE_LEVELS = (
+    "h0_angrybirds",         # catapult: launch a ball at a target
+    "hard_cartpole_thrust",  # cartpole_thrust: the thruster variant of the same task
+    "h16_thruster_goal",     # catcher_v3: steer a body onto a goal with thrusters
+    "h5_flappy_bird",        # trampoline: keep a body bouncing up to the goal
+)
+
+NUM_MOTORS = 4
+NUM_THRUSTERS = 2
+
+
+def available_levels() -> list[str]:
+    return sorted(os.path.splitext(os.path.basename(p))[0] for p in glob.glob(os.path.join(LEVEL_DIR, "*.json")))
+
+
+def _level_path(level: str) -> str:
+    if level.endswith(".json") or os.sep in level:
+        if not os.path.isfile(level):
+            raise ValueError(f"Kinetix level file {level!r} does not exist; shipped levels: {available_levels()}")
+        return os.path.abspath(level)
+    path = os.path.join(LEVEL_DIR, level + ".json")
+    if not os.path.isfile(path):
+        raise ValueError(f"unknown Kinetix level {level!r}; shipped levels: {available_levels()}")
+    return path
+
+
+@struct.dataclass
+class KinetixState:
+    env: EnvState       # Kinetix physics state
+    obs: jax.Array      # (679,) last observation (kept so a frozen state returns the same obs)
+    reward: jax.Array   # () float32: reward of the step that produced this state
+    done: jax.Array     # () bool
+    success: jax.Array  # () bool
+    t: jax.Array        # () int32
+
+
+def _nan_in(env_state: EnvState, obs: jax.Array) -> jax.Array:
+    # A physics blow-up reaches body positions/velocities (and so the obs) within the step; checking these
+    # few arrays instead of the whole state keeps the wrapper's overhead small.
+    parts = [obs, env_state.polygon.position, env_state.polygon.velocity,
+             env_state.circle.position, env_state.circle.velocity]
+    return jnp.any(jnp.stack([jnp.isnan(x).any() for x in parts]))
+
+
+class KinetixEnv:
+    def __init__(self, level: str, action_noise: float = 0.1, max_steps: int = 256):
+        if not (isinstance(action_noise, (int, float)) and action_noise >= 0):
+            raise ValueError(f"action_noise must be a number >= 0, got {action_noise!r}")
+        if not (isinstance(max_steps, int) and max_steps >= 1):
+            raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
+        path = _level_path(level)
+        state, level_static, level_params = load_from_json_file(path)
+        static = static_env_params_from_size("l")  # frame_skip 2, 4 motor + 2 thruster bindings
+        sizes = ("num_polygons", "num_circles", "num_joints", "num_thrusters")
+        if any(getattr(level_static, k) > getattr(static, k) for k in sizes):
+            raise ValueError(f"Kinetix level {level!r} is larger than size L: {level_static}")
+        if any(getattr(level_static, k) != getattr(static, k) for k in sizes):
+            state = expand_env_state(state, static)  # pad s/m levels to L shapes
+
+        self.name = os.path.splitext(os.path.basename(path))[0]
+        self.path = path
+        self.action_noise = float(action_noise)
+        self.max_steps = max_steps
+        self.action_dim = NUM_MOTORS + NUM_THRUSTERS
+        self.translational_dims = (0, 1)
+        # Kinetix's own time-out is disabled (set past ours) so `t >= max_steps` is the only one.
+        self.env_params = level_params.replace(max_timesteps=max_steps + 1)
+        self.static_params = static
+        self._env = make_kinetix_env(
+            ActionType.CONTINUOUS, ObservationType.SYMBOLIC_FLAT, None, self.env_params, static, auto_reset=False
+        )
+        self._level = state.replace(timestep=jnp.asarray(0, jnp.int32))
+        self._reset_obs = jax.jit(self._env.get_obs)(self._level)
+        self.obs_dim = int(self._reset_obs.shape[0])
+        self._lo = jnp.array([-1.0] * NUM_MOTORS + [0.0] * NUM_THRUSTERS, jnp.float32)
+        self._hi = jnp.ones((self.action_dim,), jnp.float32)
+
+    def __repr__(self):
+        return f"KinetixEnv({self.name!r}, action_noise={self.action_noise}, max_steps={self.max_steps})"
+
+    def process_action(self, action: jax.Array, key: jax.Array) -> jax.Array:
+        """Noise first, then clip to the Kinetix bounds (what the physics actually receives)."""
+        noisy = action.astype(jnp.float32) + self.action_noise * jax.random.normal(key, (self.action_dim,))
+        return jnp.clip(noisy, self._lo, self._hi)
+
+    def reset(self, key: jax.Array) -> TimeStep:
+        del key  # fixed level: all randomness is in the action noise
+        f, z = jnp.asarray(False), jnp.asarray(0, jnp.int32)
+        st = KinetixState(self._level, self._reset_obs, jnp.asarray(0.0, jnp.float32), f, f, z)
+        return TimeStep(state=st, obs=st.obs, done=f, success=f, t=z)
+
+    def step(self, state: KinetixState, action: jax.Array, key: jax.Array) -> TimeStep:
+        a = self.process_action(action, key)
+        obs, env_state, reward, k_done, info = self._env.step_env(key, state.env, a, self.env_params)
+        # Kinetix's done = a nonzero sparse reward in some sub-step, or NaN (its time-out is disabled above);
+        # only GoalR (goal contact at the first terminating sub-step) is a success.
+        nan = _nan_in(env_state, obs) | jnp.isnan(reward)
+        t = state.t + 1
+        done = k_done | nan | (t >= self.max_steps)
+        success = info["GoalR"] & ~nan
+        # After done freeze everything; on NaN keep the last finite physics state and obs (one select pass).
+        keep = state.done | nan
+        out = KinetixState(
+            env=jax.tree.map(lambda o, n: jnp.where(keep, o, n), state.env, env_state),
+            obs=jnp.where(keep, state.obs, obs),
+            reward=jnp.where(keep, 0.0, reward).astype(jnp.float32),
+            done=state.done | done,
+            success=jnp.where(state.done, state.success, success),
+            t=jnp.where(state.done, state.t, t),
+        )
+        return TimeStep(state=out, obs=out.obs, done=out.done, success=out.success, t=out.t)
+
+    def reward(self, ts: TimeStep) -> jax.Array:
+        return ts.state.reward
