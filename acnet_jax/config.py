@@ -41,7 +41,6 @@ class ACNetConfig:
     depth: int = 2                   # encoder transformer blocks
     heads: int = 4
     inject: tuple[int, ...] = (-1,)  # blocks whose *input* hidden state gets the residual; -1 = last block
-    d_max: int = 4                   # largest delay trained on
 
     def __post_init__(self):
         _check(self.pad in ("learnable", "zero", "noise"),
@@ -49,7 +48,6 @@ class ACNetConfig:
         _check(self.depth >= 1, f"ACNetConfig.depth must be >= 1, got {self.depth}")
         _check(self.heads >= 1, f"ACNetConfig.heads must be >= 1, got {self.heads}")
         _check(len(self.inject) >= 1, f"ACNetConfig.inject must name at least one block, got {self.inject}")
-        _check(self.d_max >= 0, f"ACNetConfig.d_max must be >= 0, got {self.d_max}")
 
     def inject_blocks(self, depth: int) -> tuple[int, ...]:
         """Resolve negative indices against the expert depth; reject out-of-range or repeated blocks."""

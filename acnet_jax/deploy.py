@@ -29,4 +29,5 @@ def make_rollout(run, env, scheme: str, e: int, summary_only: bool = True,
     spec = rollout.RolloutSpec(horizon=p.horizon, e=e, num_cycles=-(-env.max_steps // e),
                                translational_dims=tuple(env.translational_dims), sync=(scheme == "sync"),
                                delay_dist=delay_dist)
-    return rollout.make_batch_rollout(env, encode, fn, to_env, spec, summary_only)
+    first = schemes.make_scheme(schemes.FIRST_CHUNK.get(scheme, scheme), run.cfg, p.flow, e, p.acnet, scfg)
+    return rollout.make_batch_rollout(env, encode, fn, to_env, spec, summary_only, first)

@@ -159,11 +159,14 @@ def _progress_printer(cfg: PPOConfig):
         if i < clock.get("i", -1) or "t0" not in clock:  # first call of a run (vmapped seeds print each)
             clock.update(t0=now, i0=i)
         clock["i"] = i
-        done = i - clock["i0"]
-        rate = done * cfg.steps_per_update / max(now - clock["t0"], 1e-9)
-        eta = (cfg.num_updates - 1 - i) * cfg.steps_per_update / rate if done else float("nan")
-        print(f"[ppo] update {i + 1}/{cfg.num_updates}  {rate:,.0f} steps/s  ETA {eta:,.0f}s  "
-              f"return {float(ret):.3f}  success {float(succ):.3f}", flush=True)
+        done = i - clock["i0"]  # updates timed so far (the first call only starts the clock)
+        speed = ""
+        if done:
+            rate = done * cfg.steps_per_update / max(now - clock["t0"], 1e-9)
+            eta = (cfg.num_updates - 1 - i) * cfg.steps_per_update / rate
+            speed = f"  {rate:,.0f} steps/s  ETA {eta:,.0f}s"
+        print(f"[ppo] update {i + 1}/{cfg.num_updates}{speed}  return {float(ret):.3f}  "
+              f"success {float(succ):.3f}", flush=True)
 
     return _print
 

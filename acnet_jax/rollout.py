@@ -45,8 +45,14 @@ class RolloutSpec:
     delay_dist: DelayDist | None = None  # time-varying mode: d_k ~ p(d) per chunk (then the d argument is ignored)
 
 
-def make_episode(env, encode: Callable, scheme: Callable, to_env: Callable, spec: RolloutSpec):
-    """episode(params, key, d) -> Trace. `to_env` maps normalised chunks to env actions."""
+def make_episode(env, encode: Callable, scheme: Callable, to_env: Callable, spec: RolloutSpec,
+                 first: Callable | None = None):
+    """episode(params, key, d) -> Trace. `to_env` maps normalised chunks to env actions.
+
+    `first` makes the first chunk at d = 0 with no previous chunk (default: `scheme`); inpainting
+    schemes must pass a plain sampler, or they would be pulled toward the all-zero "previous chunk".
+    """
+    first = scheme if first is None else first
     h, e = spec.horizon, spec.e
     if spec.delay_dist is not None:
         schedule.validate(h, e, spec.delay_dist.d_max)
@@ -55,7 +61,7 @@ def make_episode(env, encode: Callable, scheme: Callable, to_env: Callable, spec
         kreset, kfirst, kcyc = jax.random.split(key, 3)
         ts = env.reset(kreset)
         # First chunk: a plain sample (no prefix) from the reset observation.
-        prev = scheme(params, encode(params, ts.obs), jnp.zeros((h, env.action_dim)), jnp.int32(0), kfirst)
+        prev = first(params, encode(params, ts.obs), jnp.zeros((h, env.action_dim)), jnp.int32(0), kfirst)
 
         def cycle(carry, k):
             ts, prev = carry
@@ -94,9 +100,10 @@ def make_episode(env, encode: Callable, scheme: Callable, to_env: Callable, spec
     return episode
 
 
-def make_batch_rollout(env, encode, scheme, to_env, spec: RolloutSpec, summary_only: bool = True):
+def make_batch_rollout(env, encode, scheme, to_env, spec: RolloutSpec, summary_only: bool = True,
+                       first: Callable | None = None):
     """jit(rollouts(params, keys (N,), d) -> Trace with leading N). Summary-only drops the big arrays."""
-    episode = make_episode(env, encode, scheme, to_env, spec)
+    episode = make_episode(env, encode, scheme, to_env, spec, first)
 
     def run(params, keys, d):
         tr = jax.vmap(episode, (None, 0, None))(params, keys, d)

@@ -75,6 +75,10 @@ def prefix_hook(y: jax.Array, d) -> flow.Hook:
     return hook
 
 
+# The first chunk of an episode has no previous chunk: guided schemes start from their unguided sampler.
+FIRST_CHUNK = {"rtc": "naive", "rtc_hard": "naive", "bid": "naive", "acnet_rtc": "acnet"}
+
+
 def make_scheme(name: str, cfg: ModelConfig, fcfg: FlowConfig, e: int, acfg: ACNetConfig | None = None,
                 scfg: SchemeConfig = SchemeConfig()) -> Scheme:
     if name not in SCHEMES:

@@ -34,6 +34,34 @@ from kinetix.util.saving import expand_env_state, load_from_json_file
 
 from envs.base import TimeStep
 
+
+class _ClipCompatNumpy:
+    """jax.numpy with a `clip` that still takes a_min/a_max.
+
+    jax2d 1.0.1 (pinned by kinetix-env 3.0.2) calls jnp.clip(x, a_min=..., a_max=...); those names are
+    deprecated in JAX 0.9 and removed in later releases (>= 0.10), e.g. the GPU machine's 0.11.2.
+    Giving jax2d's modules this namespace keeps one code path on every JAX version.
+    """
+
+    def __getattr__(self, name):
+        return getattr(jnp, name)
+
+    @staticmethod
+    def clip(x, min=None, max=None, *, a_min=None, a_max=None):
+        return jnp.clip(x, a_min if min is None else min, a_max if max is None else max)
+
+
+def _patch_jax2d():
+    import jax2d.collision
+    import jax2d.engine
+
+    for mod in (jax2d.engine, jax2d.collision):
+        if not isinstance(mod.jnp, _ClipCompatNumpy):
+            mod.jnp = _ClipCompatNumpy()
+
+
+_patch_jax2d()
+
 LEVEL_DIR = os.path.join(os.path.dirname(kinetix.__file__), "levels", "l")
 
 # The eight RTC benchmark levels kinetix-env ships (file names in kinetix/levels/l/).
@@ -49,13 +77,15 @@ SHIPPED_LEVELS = (
 )
 
 # Stand-ins for the four RTC levels not shipped (catapult, cartpole_thrust, catcher_v3, trampoline):
-# shipped L levels with a similar mechanic, chosen among those a random policy already solves
-# sometimes (so PPO gets a learning signal; random success measured in the module's report).
+# shipped L handmade levels with the closest mechanic, each with a dense distance-to-goal signal for PPO.
+# Like most RTC levels (grasp_easy included) a uniform-random policy solves none of them (0/64 each,
+# measured), so their PPO solvability is a judgement until the expert runs confirm it; levels a random
+# policy already solves sometimes, if one must be swapped out: gears (~0.34), h14_simple_thruster (~0.05).
 SUBSTITUTE_LEVELS = (
-    "h0_angrybirds",         # catapult: launch a ball at a target
-    "hard_cartpole_thrust",  # cartpole_thrust: the thruster variant of the same task
-    "h16_thruster_goal",     # catcher_v3: steer a body onto a goal with thrusters
-    "h5_flappy_bird",        # trampoline: keep a body bouncing up to the goal
+    "h0_angrybirds",         # catapult: a motor arm flings a ball to knock the target off its stand
+    "hard_cartpole_thrust",  # cartpole_thrust: the thruster-driven cartpole itself
+    "hard_pinball",          # catcher_v3: intercept a falling ball with actuated paddles
+    "h5_flappy_bird",        # trampoline: bounce a body upward (thruster impulses) to a high goal
 )
 
 NUM_MOTORS = 4

@@ -193,11 +193,15 @@ def test_ppo_config_validation():
         make_train(object(), PPOConfig())
 
 
-def test_ppo_learns_point_reach():
+def test_ppo_learns_point_reach(capsys):
     env = PointReach()
-    cfg = PPOConfig(total_steps=32 * 32 * 30, num_envs=32, num_steps=32, hidden=32, num_minibatches=4)
+    cfg = PPOConfig(total_steps=32 * 32 * 30, num_envs=32, num_steps=32, hidden=32, num_minibatches=4,
+                    log_every=10)
     train = jax.jit(jax.vmap(make_train(env, cfg)))  # vmappable over seeds
     params, m = train(jax.random.split(jax.random.key(0), 2))
+    jax.effects_barrier()
+    out = capsys.readouterr().out
+    assert out.count("[ppo] update 30/30") == 2 and "update 10/30" in out and "update 11/30" not in out
     assert m["success_rate"].shape == (2, 30) and int(m["steps"][0, -1]) == cfg.total_steps
     ev = jax.jit(lambda p, k: evaluate(env, p, k, 512))
     p0 = init_params(jax.random.key(0), env.obs_dim, env.action_dim, cfg)
@@ -218,3 +222,14 @@ def test_ppo_runs_on_kinetix(env):
     assert params["actor"]["mlp"]["l0"]["w"].shape == (679, 16)
     assert all(np.isfinite(np.array(m[k])).all() for k in ("pg_loss", "v_loss", "entropy", "grad_norm"))
     assert int(m["steps"][-1]) == 128
+
+
+def test_jax2d_clip_shim():
+    # jax2d calls jnp.clip(a_min=, a_max=), gone in newer JAX (the GPU machine's 0.11.2): it gets a shim.
+    import jax2d.collision
+    import jax2d.engine
+    for mod in (jax2d.engine, jax2d.collision):
+        np.testing.assert_array_equal(mod.jnp.clip(jnp.array([-2.0, 0.5, 2.0]), a_min=-1.0, a_max=1.0),
+                                      [-1.0, 0.5, 1.0])
+        np.testing.assert_array_equal(mod.jnp.clip(jnp.array([-2.0, 2.0]), 0.0, 1.0), [0.0, 1.0])
+        assert mod.jnp.float32 is jnp.float32

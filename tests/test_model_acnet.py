@@ -227,8 +227,8 @@ def test_acnet_loss_encodes_once_per_sample(policy, k):
         jaxpr = jax.make_jaxpr(fn)(trainable, frozen, _batch(b), jax.random.key(0)).jaxpr
         calls = _encode_calls(jaxpr)
         assert len(calls) == 1
-        obs_in = calls[0].invars[-2]     # encode(params, cfg, obs, task): obs is the second-last input
-        assert obs_in.aval.shape == (b, CFG.obs_dim)
+        # encode(params, cfg, obs, task): the data inputs come last and are batched over B, not B * K.
+        assert [v.aval.shape for v in calls[0].invars[-2:]] == [(b, CFG.obs_dim), (b,)]
 
 
 # ---- bad input ---------------------------------------------------------------------------------
