@@ -171,14 +171,18 @@ def _progress_printer(cfg: PPOConfig):
     return _print
 
 
-def make_train(env, cfg: PPOConfig):
-    """Returns train(key) -> (params, metrics); metrics are arrays of shape (num_updates,)."""
+def make_train(env, cfg: PPOConfig, progress=None):
+    """Returns train(key) -> (params, metrics); metrics are arrays of shape (num_updates,).
+
+    Every `cfg.log_every` updates (and at the last) `progress(update_index, episode_return, success_rate)`
+    runs on the host (default: print a line); under vmap it is called once per vmapped run.
+    """
     if not callable(getattr(env, "reward", None)):
         raise ValueError(f"PPO needs env.reward(timestep); {env!r} has none")
     ocfg = cfg.optim
     E, T = cfg.num_envs, cfg.num_steps
     mb_size = cfg.steps_per_update // cfg.num_minibatches
-    printer = _progress_printer(cfg) if cfg.log_every else None
+    printer = (progress or _progress_printer(cfg)) if cfg.log_every else None
 
     def loss_fn(params, mb):
         mean, log_std = _dist(params, mb["obs"])
@@ -259,7 +263,10 @@ def make_train(env, cfg: PPOConfig):
             std=jnp.exp(params["actor"]["log_std"]).mean(),
         )
         if printer is not None:
-            jax.debug.callback(printer, i, metrics["episode_return"], metrics["success_rate"])
+            # Gate on the device (i is the same for every vmapped run): one host call per log line, not per update.
+            log_now = ((i + 1) % cfg.log_every == 0) | (i + 1 == cfg.num_updates)
+            jax.lax.cond(log_now, lambda: jax.debug.callback(printer, i, metrics["episode_return"],
+                                                             metrics["success_rate"]), lambda: None)
         return (params, opt_state, ts, ep_ret, key), metrics
 
     def train(key):

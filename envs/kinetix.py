@@ -12,6 +12,12 @@ touched = +1, a "bad" shape touched = -1), a NaN in the physics state, or `max_s
 success = Kinetix's `GoalR` at that end (the goal-contact flag of the first terminating physics
 sub-step), so the dense shaping term can never fake a success. After the end the state is frozen.
 
+Several levels, one compile: every level shares the static params (size L) and the env params (the
+shipped levels store identical ones), so a level is plain data, the Kinetix `EnvState` pytree in
+`env.level`. `stack_levels(envs)` stacks them; `env.with_level(level)` is the same env on another
+(possibly traced) level, so `jax.vmap(lambda lv, k: f(env.with_level(lv), k))` runs one program over
+all levels.
+
 PPO needs a reward, which the base protocol does not carry: `env.reward(timestep)` returns the
 Kinetix reward (sparse +-1 plus 0.1 * decrease of goal distance) of the step that produced it, 0 after
 the end. Kinetix has no Cartesian action, so `translational_dims` = the first two motor dims (jerk is
@@ -19,6 +25,7 @@ then measured on motor commands).
 """
 from __future__ import annotations
 
+import copy
 import glob
 import os
 
@@ -161,6 +168,21 @@ class KinetixEnv:
     def __repr__(self):
         return f"KinetixEnv({self.name!r}, action_noise={self.action_noise}, max_steps={self.max_steps})"
 
+    @property
+    def level(self) -> EnvState:
+        """This env's level as data (the Kinetix physics state at t = 0)."""
+        return self._level
+
+    def with_level(self, level: EnvState) -> "KinetixEnv":
+        """This env (static/env params, noise, time limit) on another level; `level` may be a tracer.
+
+        The copy keeps this env's name; reset returns `level` and its observation.
+        """
+        env = copy.copy(self)
+        env._level = level
+        env._reset_obs = self._env.get_obs(level)
+        return env
+
     def process_action(self, action: jax.Array, key: jax.Array) -> jax.Array:
         """Noise first, then clip to the Kinetix bounds (what the physics actually receives)."""
         noisy = action.astype(jnp.float32) + self.action_noise * jax.random.normal(key, (self.action_dim,))
@@ -195,3 +217,20 @@ class KinetixEnv:
 
     def reward(self, ts: TimeStep) -> jax.Array:
         return ts.state.reward
+
+
+def stack_levels(envs) -> EnvState:
+    """Stack the levels of several KinetixEnvs (leading axis = level) for `with_level` under vmap.
+
+    Only levels are data: the envs must agree on everything else (env params, noise, time limit).
+    """
+    envs = list(envs)
+    if not envs:
+        raise ValueError("stack_levels needs at least one KinetixEnv, got none")
+    ref = envs[0]
+    for e in envs[1:]:
+        for attr in ("env_params", "static_params", "action_noise", "max_steps"):
+            if getattr(e, attr) != getattr(ref, attr):
+                raise ValueError(f"level {e.name!r} has {attr}={getattr(e, attr)!r}, unlike "
+                                 f"{ref.name!r} ({getattr(ref, attr)!r}): cannot share one program")
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *[e.level for e in envs])

@@ -1,23 +1,23 @@
 """Testbed: a planar 2-link MJX arm that must catch and hold a wandering target behind an obstacle.
 
-Task, in four lines:
 - The end effector (EE) starts below a round obstacle; the target (a disc of radius `goal_radius`)
-  wanders above it at constant speed, bouncing off its box and turning to a random heading with
-  probability `turn_prob` each step (unpredictable, so stale observations hurt).
-- Success: EE inside the target disc for `hold_steps` consecutive steps. Failure: EE touches the
-  obstacle, or time-out at `max_steps`.
+  wanders above it at constant speed, bouncing off its box and turning to a random new heading with
+  probability `turn_prob` each step. The turns cannot be foreseen, so acting on stale information
+  (a chunk planned d steps ago) chases where the target was going, not where it goes.
+- Success: EE inside the target disc for `hold_steps` consecutive steps. Failure: the EE touches
+  the obstacle, or time-out at `max_steps`.
 - Action: desired EE velocity (x, y) in [-1, 1] (times `max_ee_speed`); the env adds N(0, noise^2),
-  clips, and maps it to joint-velocity servo targets through the arm Jacobian (damped least squares).
-- The scripted expert goes around the obstacle on a side drawn at reset (left or right, 50/50, kept in
-  the state but not in the observation: multimodal demos), then tracks the target with an aggressive
-  proportional + feed-forward law. An aggressive law on a narrow goal is what makes delay matter:
-  acting on observations a few steps old, it overshoots and cannot settle inside the disc.
+  clips, and maps it through the arm Jacobian (damped least squares) to joint-velocity servo targets.
+- Scripted expert: detour around the obstacle on a side drawn at reset (left or right, 50/50; kept in
+  the state, not in the observation, so demos are bimodal), then track the target with an
+  aggressive proportional + feed-forward law (a narrow goal needs one).
 
-Implements `envs.base.Env`: unbatched `reset(key)` / `step(state, action, key)`; never auto-resets,
+Implements `envs.base.Env`: unbatched `reset(key)` / `step(state, action, key)`; never auto-resets:
 after `done` the whole state is frozen (so `success` and `t` stay those of the episode end).
 """
 from __future__ import annotations
 
+import functools
 import os
 from typing import Any
 
@@ -55,14 +55,25 @@ class TestbedState:
     success: jax.Array      # () bool
 
 
-def _positive(name: str, value: float) -> float:
-    if not value > 0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-    return float(value)
+def _check(ok: bool, name: str, value: Any, want: str) -> None:
+    if not ok:
+        raise ValueError(f"{name} must be {want}, got {value!r}")
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
 
 
 class TestbedEnv:
-    """Planar-arm moving-target catch-and-hold task (see module docstring). Static fields + pure fns."""
+    """Planar-arm catch-and-hold task (see module docstring): static fields + pure reset/step.
+
+    Knobs: action_noise (std of N(0, s^2) added to the action before clipping), goal_radius (m),
+    hold_steps (consecutive steps inside the goal for success), target_speed (m/s), turn_prob
+    (per-step probability of a random new target heading), max_ee_speed (m/s at |action| = 1),
+    max_steps (time limit, control steps), frame_skip (physics steps of 0.01 s per control step),
+    expert_gain (fraction of the tracking error the expert removes per step, in (0, 1]).
+    Instances are immutable (jitted helpers are cached per instance).
+    """
 
     name = "testbed"
     obs_dim = OBS_DIM
@@ -78,30 +89,27 @@ class TestbedEnv:
         target_speed: float = 0.15,
         turn_prob: float = 0.1,
         max_ee_speed: float = 0.6,
-        max_steps: int = 120,
+        max_steps: int = 100,
         frame_skip: int = 4,
-        expert_gain: float = 0.6,
+        expert_gain: float = 0.4,
         xml_path: str = ASSET,
     ):
-        if not action_noise >= 0:
-            raise ValueError(f"action_noise must be >= 0, got {action_noise!r}")
-        if not 0 <= turn_prob <= 1:
-            raise ValueError(f"turn_prob must be in [0, 1], got {turn_prob!r}")
+        _check(action_noise >= 0, "action_noise", action_noise, ">= 0")
+        _check(goal_radius > 0, "goal_radius", goal_radius, "> 0")
+        _check(target_speed >= 0, "target_speed", target_speed, ">= 0")
+        _check(0 <= turn_prob <= 1, "turn_prob", turn_prob, "in [0, 1]")
+        _check(max_ee_speed > 0, "max_ee_speed", max_ee_speed, "> 0")
+        _check(0 < expert_gain <= 1, "expert_gain", expert_gain, "in (0, 1]")
         for nm, v in (("hold_steps", hold_steps), ("max_steps", max_steps), ("frame_skip", frame_skip)):
-            if not (isinstance(v, int) and v >= 1):
-                raise ValueError(f"{nm} must be an int >= 1, got {v!r}")
-        if hold_steps >= max_steps:
-            raise ValueError(f"hold_steps must be < max_steps={max_steps}, got {hold_steps!r}")
-        if not 0 < expert_gain <= 1:
-            raise ValueError(f"expert_gain must be in (0, 1], got {expert_gain!r}")
+            _check(_is_int(v) and v >= 1, nm, v, "an int >= 1")
+        _check(hold_steps < max_steps, "hold_steps", hold_steps, f"< max_steps={max_steps}")
+        _check(os.path.isfile(xml_path), "xml_path", xml_path, "an existing MJCF file")
         self.action_noise = float(action_noise)
-        self.goal_radius = _positive("goal_radius", goal_radius)
-        self.target_speed = float(target_speed)
-        if not target_speed >= 0:
-            raise ValueError(f"target_speed must be >= 0, got {target_speed!r}")
-        self.max_ee_speed = _positive("max_ee_speed", max_ee_speed)
+        self.goal_radius = float(goal_radius)
         self.hold_steps = hold_steps
+        self.target_speed = float(target_speed)
         self.turn_prob = float(turn_prob)
+        self.max_ee_speed = float(max_ee_speed)
         self.max_steps = max_steps
         self.frame_skip = frame_skip
         self.expert_gain = float(expert_gain)
@@ -121,12 +129,18 @@ class TestbedEnv:
         self.start_jitter = 0.015
         self.box_lo = jnp.array([ox - 0.14, oy + 0.10], jnp.float32)
         self.box_hi = jnp.array([ox + 0.14, oy + 0.22], jnp.float32)
-        if not (self.box_hi[1] ** 2 + self.box_hi[0] ** 2) ** 0.5 < 0.97 * (self.l1 + self.l2):
-            raise ValueError(f"target box {self.box_lo}..{self.box_hi} is out of the arm's reach")
+        far = (float(self.box_hi[1]) ** 2 + max(abs(ox - 0.14), abs(ox + 0.14)) ** 2) ** 0.5
+        _check(far < 0.97 * (self.l1 + self.l2), "xml_path", xml_path, "an arm that reaches the target box")
         # Expert detour waypoint offset from the obstacle (x times the side); the detour ends once the
         # EE is within detour_tol below the waypoint's height (straight on from there is clear).
         self.waypoint = (self.obstacle_radius + 0.08, 0.04)
         self.detour_tol = 0.02
+        self._frozen = True
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if getattr(self, "_frozen", False):
+            raise AttributeError(f"TestbedEnv is immutable; make a new one instead of setting {name!r}")
+        object.__setattr__(self, name, value)
 
     # ---- kinematics (analytic, checked against MuJoCo in the tests) ----
     def fk(self, q: jax.Array) -> jax.Array:
@@ -178,7 +192,7 @@ class TestbedEnv:
         # Target: random turn, then straight motion with elastic bounces off the box.
         turn = jax.random.bernoulli(k_turn, self.turn_prob)
         vel = jnp.where(turn, self._heading(k_dir), state.target_vel)
-        pos, vel = self._advance_target(state.target_pos, vel)
+        pos, vel = self.advance_target(state.target_pos, vel)
         data = data.replace(mocap_pos=data.mocap_pos.at[0, :2].set(pos))
 
         ee = self.fk(data.qpos)
@@ -199,7 +213,7 @@ class TestbedEnv:
         ang = jax.random.uniform(key, (), minval=-jnp.pi, maxval=jnp.pi)
         return self.target_speed * jnp.stack([jnp.cos(ang), jnp.sin(ang)])
 
-    def _advance_target(self, pos: jax.Array, vel: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def advance_target(self, pos: jax.Array, vel: jax.Array) -> tuple[jax.Array, jax.Array]:
         p = pos + vel * self.dt
         below, above = p < self.box_lo, p > self.box_hi
         p = jnp.where(below, 2 * self.box_lo - p, jnp.where(above, 2 * self.box_hi - p, p))
@@ -264,41 +278,47 @@ def expert_chunk(env: TestbedEnv, obs: jax.Array, side: jax.Array, horizon: int,
     def body(carry, i):
         ee, tp, tv = carry
         a = jnp.where(i < n_pre, prefix[i], expert_law(env, ee, tp, tv, side))
-        tp, tv = env._advance_target(tp, tv)
+        tp, tv = env.advance_target(tp, tv)
         return (ee + a * env.max_ee_speed * env.dt, tp, tv), a
     _, acts = jax.lax.scan(body, (obs[0:2], obs[4:6], obs[6:8]), jnp.arange(horizon))
     return acts
 
 
 # ---------------------------------------------------------------------------------------------
-# Demonstrations and delay proxies (each a jitted scan, vmapped over episodes).
+# Demonstrations and delay proxies: jitted scans over time, vmapped over episodes, cached per
+# (env, sizes) so repeated calls do not recompile.
 # ---------------------------------------------------------------------------------------------
 def collect_demos(env: TestbedEnv, key: jax.Array, num_episodes: int) -> dict[str, jax.Array]:
-    """Expert rollouts: obs (N, T, obs_dim), actions (N, T, 2) (commanded, before noise), valid (N, T)
-    (steps taken before the episode ended), success (N,). T = env.max_steps."""
-    return _collect(env, num_episodes)(key)
+    """Expert rollouts: obs (N, T, obs_dim) float32, actions (N, T, 2) (commanded, before env noise),
+    valid (N, T) bool (steps taken before the episode ended), success (N,) bool; T = env.max_steps."""
+    _check(_is_int(num_episodes) and num_episodes >= 1, "num_episodes", num_episodes, "an int >= 1")
+    return _demo_fn(env, num_episodes)(key)
 
 
-def _collect(env: TestbedEnv, n: int):
+@functools.lru_cache(maxsize=16)
+def _demo_fn(env: TestbedEnv, n: int):
     def episode(key):
         k0, ks = jax.random.split(key)
         ts = env.reset(k0)
 
         def body(ts, k):
             a = expert_action(env, ts.state)
-            nxt = env.step(ts.state, a, k)
-            return nxt, (ts.obs, a, ~ts.done)
+            return env.step(ts.state, a, k), (ts.obs, a, ~ts.done)
         ts, (obs, acts, valid) = jax.lax.scan(body, ts, jax.random.split(ks, env.max_steps))
         return dict(obs=obs, actions=acts, valid=valid, success=ts.success)
     return jax.jit(lambda key: jax.vmap(episode)(jax.random.split(key, n)))
 
 
 def lagged_expert_success(env: TestbedEnv, key: jax.Array, num_episodes: int, lag: int) -> jax.Array:
-    """(N,) bool success of the expert acting every step on the observation from `lag` steps ago
-    (the reset observation until then). The obs-lag delay proxy."""
-    if not (isinstance(lag, int) and lag >= 0):
-        raise ValueError(f"lag must be an int >= 0, got {lag!r}")
+    """(N,) bool: success of the expert acting every step on the observation from `lag` steps ago
+    (the reset observation until then). The obs-lag delay proxy; lag = 0 is the plain expert."""
+    _check(_is_int(lag) and lag >= 0, "lag", lag, "an int >= 0")
+    _check(_is_int(num_episodes) and num_episodes >= 1, "num_episodes", num_episodes, "an int >= 1")
+    return _lagged_fn(env, num_episodes, lag)(key)
 
+
+@functools.lru_cache(maxsize=16)
+def _lagged_fn(env: TestbedEnv, n: int, lag: int):
     def episode(key):
         k0, ks = jax.random.split(key)
         ts = env.reset(k0)
@@ -306,32 +326,36 @@ def lagged_expert_success(env: TestbedEnv, key: jax.Array, num_episodes: int, la
 
         def body(carry, k):
             ts, hist = carry
-            a = expert_from_obs(env, hist[0], ts.state.side)
-            ts = env.step(ts.state, a, k)
-            hist = jnp.concatenate([hist[1:], ts.obs[None]], axis=0)
-            return (ts, hist), None
+            ts = env.step(ts.state, expert_from_obs(env, hist[0], ts.state.side), k)
+            return (ts, jnp.concatenate([hist[1:], ts.obs[None]], axis=0)), None
         (ts, _), _ = jax.lax.scan(body, (ts, hist), jax.random.split(ks, env.max_steps))
         return ts.success
-    return jax.jit(jax.vmap(episode))(jax.random.split(key, num_episodes))
+    return jax.jit(lambda key: jax.vmap(episode)(jax.random.split(key, n)))
 
 
 def async_expert_success(env: TestbedEnv, key: jax.Array, num_episodes: int, delay: int,
                          execute: int, horizon: int = 8, conditioned: bool = False) -> jax.Array:
-    """(N,) bool success of naive asynchronous chunking with the expert's open-loop plans
-    (`expert_chunk`) as the chunk policy, REFERENCE.md §1: every `execute` steps a chunk is planned
-    from the current observation; the previous chunk's next `delay` actions run first, then the new
-    chunk from its index `delay`. The proxy closest to a perfect single-mode learned chunk policy.
+    """(N,) bool: success of asynchronous chunking with the expert's open-loop plans (`expert_chunk`)
+    as the chunk policy, as in REFERENCE.md §1: every `execute` steps a chunk is planned from the
+    current observation; the previous chunk's next `delay` actions run first, then the new chunk
+    from its index `delay`. Naive stitching of a perfect single-mode chunk policy, in effect.
     `conditioned=True` plans each chunk after the committed delay actions (see `expert_chunk`)."""
-    if not (isinstance(delay, int) and isinstance(execute, int)) or delay < 0 or execute < 1 \
-            or delay > execute or delay + execute > horizon:
-        raise ValueError(f"need 0 <= delay <= execute, execute >= 1, delay + execute <= horizon; got "
-                         f"delay={delay!r}, execute={execute!r}, horizon={horizon!r}")
+    ok = (_is_int(delay) and _is_int(execute) and _is_int(horizon) and delay >= 0 and execute >= 1
+          and delay <= execute and delay + execute <= horizon)
+    _check(ok, "(delay, execute, horizon)", (delay, execute, horizon),
+           "ints with 0 <= delay <= execute, execute >= 1, delay + execute <= horizon")
+    _check(_is_int(num_episodes) and num_episodes >= 1, "num_episodes", num_episodes, "an int >= 1")
+    return _async_fn(env, num_episodes, delay, execute, horizon, bool(conditioned))(key)
+
+
+@functools.lru_cache(maxsize=16)
+def _async_fn(env: TestbedEnv, n: int, delay: int, execute: int, horizon: int, conditioned: bool):
     n_cycles = -(-env.max_steps // execute)
 
     def episode(key):
         k0, ks = jax.random.split(key)
         ts = env.reset(k0)
-        prev = expert_chunk(env, ts.obs, ts.state.side, horizon)  # first chunk, as if already there
+        prev = expert_chunk(env, ts.obs, ts.state.side, horizon)  # the first chunk: a plain plan
 
         def cycle(carry, k):
             ts, prev = carry
@@ -340,8 +364,8 @@ def async_expert_success(env: TestbedEnv, key: jax.Array, num_episodes: int, del
             acts = jnp.concatenate([prev[:delay], new[delay:execute]], axis=0)
             ts, _ = jax.lax.scan(lambda ts, x: (env.step(ts.state, x[0], x[1]), None),
                                  ts, (acts, jax.random.split(k, execute)))
-            pad = jnp.repeat(new[-1:], execute, axis=0)
+            pad = jnp.repeat(new[-1:], execute, axis=0)  # pad with the last action, never zeros
             return (ts, jnp.concatenate([new[execute:], pad], axis=0)), None
         (ts, _), _ = jax.lax.scan(cycle, (ts, prev), jax.random.split(ks, n_cycles))
         return ts.success
-    return jax.jit(jax.vmap(episode))(jax.random.split(key, num_episodes))
+    return jax.jit(lambda key: jax.vmap(episode)(jax.random.split(key, n)))
