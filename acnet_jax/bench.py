@@ -94,8 +94,7 @@ def main(argv=None) -> None:
     ap.add_argument("--skip-train", action="store_true", help="skip the training-step timings")
     args = ap.parse_args(argv)
     p = presets.get(args.preset)
-    from envs.registry import make_env
-    env = make_env(p.env)
+    env = presets.make_env(p)
     run = pipeline.load_run(p, env, args.run_dir or f"runs/{args.preset}")
     d = max(p.delays) if args.d is None else args.d
     prov = pipeline.provenance()

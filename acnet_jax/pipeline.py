@@ -29,8 +29,14 @@ def model_config(p: Preset, env) -> ModelConfig:
                        backbone_hidden=p.backbone_hidden)
 
 
+# Preset fields that change what is trained (the rest - e, delays, eval_envs, schemes - only change evaluation).
+TRAINING_FIELDS = ("env", "env_kwargs", "demos", "acnet", "flow", "train")
+
+
 def run_config(p: Preset, cfg: ModelConfig) -> dict:
-    return {"preset": to_dict(p), "model": to_dict(cfg)}
+    """What a checkpoint must match to be reused."""
+    pd = to_dict(p)
+    return {"preset": {k: pd[k] for k in TRAINING_FIELDS}, "model": to_dict(cfg)}
 
 
 def provenance() -> dict:

@@ -148,10 +148,8 @@ def main(argv=None) -> None:
     p = presets.get(args.preset)
     if args.envs:
         p = presets.get(args.preset, eval_envs=args.envs)
-    from envs.registry import make_env
-    env = make_env(p.env)
-    run = pipeline.load_run(presets.get(args.preset), env, args.run_dir or f"runs/{args.preset}")
-    run.preset = p
+    env = presets.make_env(p)
+    run = pipeline.load_run(p, env, args.run_dir or f"runs/{args.preset}")
     out = pathlib.Path(args.out or f"experiments/results/{p.benchmark}")
     t0 = time.perf_counter()
     rows = run_sweep(p, env, run, out, seed=args.seed, mcap=args.mcap)

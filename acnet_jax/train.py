@@ -34,17 +34,24 @@ def make_epoch(loss_fn: LossFn, ocfg: optim.OptimConfig, batch_size: int):
     @jax.jit
     def epoch(trainable, opt_state, frozen, ds: data.ChunkDataset, key):
         kperm, kstep = jax.random.split(key)
-        batches = data.shuffled_batches(ds, kperm, batch_size)
-        keys = jax.random.split(kstep, batches.obs.shape[0])
+        # The batches of data.shuffled_batches (same permutation), gathered step by step instead of as one
+        # shuffled copy of the whole dataset: a large dataset then needs no second copy in memory.
+        n = ds.obs.shape[0]
+        if n < batch_size:
+            raise ValueError(f"dataset of {n} chunks is smaller than batch_size={batch_size}")
+        nb = n // batch_size
+        idx = jax.random.permutation(kperm, n)[: nb * batch_size].reshape(nb, batch_size)
+        keys = jax.random.split(kstep, idx.shape[0])
 
         def step(carry, xs):
             trainable, opt_state = carry
-            batch, k = xs
+            i, k = xs
+            batch = jax.tree.map(lambda x: x[i], ds)
             (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(trainable, frozen, batch, k)
             trainable, opt_state, info = optim.update(ocfg, grads, opt_state, trainable)
             return (trainable, opt_state), {**metrics, "grad_norm": info["grad_norm"]}
 
-        (trainable, opt_state), ms = jax.lax.scan(step, (trainable, opt_state), (batches, keys))
+        (trainable, opt_state), ms = jax.lax.scan(step, (trainable, opt_state), (idx, keys))
         return trainable, opt_state, jax.tree.map(jnp.mean, ms)
 
     return epoch
@@ -69,9 +76,12 @@ def _acnet_loss(trainable, frozen, batch, key, *, cfg, acfg, fcfg, tcfg):
 
 
 def run_epochs(name: str, epoch_fn, trainable, opt_state, frozen, ds, key, epochs: int,
-               batch_size: int, log: Callable[[str], None] = print):
-    """Python loop over epochs only (each epoch is one compiled scan); prints rate and ETA."""
-    steps_per_epoch = ds.size // batch_size
+               batch_size: int, log: Callable[[str], None] = print, steps_per_epoch: int | None = None):
+    """Python loop over epochs only (each epoch is one compiled scan); prints rate and ETA.
+
+    `steps_per_epoch` (for the rate) defaults to ds.size // batch_size; pass it when ds is stacked.
+    """
+    steps_per_epoch = steps_per_epoch or ds.size // batch_size
     history, t0 = [], time.perf_counter()
     for ep in range(epochs):
         key, k = jax.random.split(key)
@@ -144,7 +154,7 @@ def main(argv=None) -> None:
     import json
 
     from acnet_jax import pipeline, presets
-    from envs.registry import make_env, scripted_demos
+    from envs.registry import scripted_demos
 
     ap = argparse.ArgumentParser(description=main.__doc__)
     ap.add_argument("--preset", default="testbed", choices=sorted(presets.PRESETS))
@@ -153,7 +163,7 @@ def main(argv=None) -> None:
     ap.add_argument("--force", action="store_true", help="retrain every stage")
     args = ap.parse_args(argv)
     p = presets.get(args.preset)
-    env = make_env(p.env)
+    env = presets.make_env(p)
     summary = pipeline.train_run(p, env, args.run_dir or f"runs/{args.preset}", scripted_demos,
                                  seed=args.seed, force=args.force)
     print(json.dumps({"params": summary["params"], "timings_s": summary["timings_s"]}, indent=2))

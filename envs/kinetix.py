@@ -229,7 +229,7 @@ def stack_levels(envs) -> EnvState:
         raise ValueError("stack_levels needs at least one KinetixEnv, got none")
     ref = envs[0]
     for e in envs[1:]:
-        for attr in ("env_params", "static_params", "action_noise", "max_steps"):
+        for attr in ("max_steps", "action_noise", "static_params", "env_params"):
             if getattr(e, attr) != getattr(ref, attr):
                 raise ValueError(f"level {e.name!r} has {attr}={getattr(e, attr)!r}, unlike "
                                  f"{ref.name!r} ({getattr(ref, attr)!r}): cannot share one program")

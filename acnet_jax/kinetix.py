@@ -1,0 +1,348 @@
+"""`python -m acnet_jax.kinetix`: the Kinetix benchmark end to end (RTC protocol, paper Table I), by stage.
+
+    python -m acnet_jax.kinetix --preset full --run-dir runs/kinetix --stage all
+    python -m acnet_jax.kinetix --preset full --run-dir runs/kinetix --stage experts        # or stage by stage
+    python -m acnet_jax.kinetix --preset full --run-dir runs/kinetix --stage data,policies
+    python -m acnet_jax.kinetix --preset full --run-dir runs/kinetix --stage sweep
+
+A stage whose artifact is in the run dir is skipped (made with other knobs: an error naming them);
+`--force` redoes the named stages and every later one. Budgets are knobs of KinetixPreset
+(acnet_jax.kinetix_stages), e.g. `--set ppo_steps=33554432 demo_transitions=262144`.
+
+Run dir: experts.npz (kept PPO actors, bfloat16, a few MB, + solve rates), data.json (the imitation data
+itself is regenerated from experts.npz and the seed whenever a policy stage must train), base24 / base /
+training_rtc / acnet .ckpt (stacked per level), sweep_cells.jsonl (finished (scheme, e) programs: the
+sweep resumes cell by cell), sweep.csv + sweep_meta.json when the sweep is complete.
+Outputs (--out): experts.csv, sweep.csv, table.md, success_vs_delay.png, stages.json.
+"""
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import csv
+import dataclasses
+import json
+import pathlib
+import sys
+import time
+
+import jax
+import numpy as np
+
+from acnet_jax import checkpoint, pipeline, plots, sweep
+from acnet_jax import kinetix_stages as ks
+from acnet_jax import kinetix_sweep as kw
+from acnet_jax.kinetix_stages import STAGES, KinetixPreset
+
+PRESETS = {
+    # Issue defaults; the budgets to fit ~25 min on one H100 come from the probe's throughputs (see README).
+    "full": KinetixPreset(),
+    # Full shapes, minimal budgets: measures every stage's throughput and compile time on a new device.
+    "probe": KinetixPreset(ppo_steps=2 * 65_536, demo_transitions=512 * 256, base_epochs=1, extra_epochs=1,
+                           delays=(2,), grid="headline"),
+    # CPU smoke test (minutes on 2 cores): two levels, 64-step episodes, everything tiny.
+    "tiny": KinetixPreset(levels=("gears", "grasp_easy"), max_steps=64, ppo_steps=32 * 32 * 24, ppo_seeds=1,
+                          ppo_envs=32, ppo_rollout=32, ppo_hidden=64, ppo_minibatches=4, expert_eval_envs=96,
+                          keep_experts=1, demo_transitions=2048, demo_envs=16, width=32, depth=2, heads=2,
+                          latent_tokens=2, backbone_hidden=64, batch_size=128, base_epochs=2, extra_epochs=1,
+                          num_delays=2, warmup_steps=5, eval_envs=16, delays=(0, 1), grid="headline",
+                          schemes=("sync", "naive", "rtc", "acnet"), env_bench_steps=16, compile_workers=2),
+}
+
+# Paper Table I (success at d = 0..4, then the average over d > 0) and ACNet's trained share (REFERENCE §5).
+PAPER = {"naive": (.89, .74, .69, .55, .46, .61), "rtc": (.91, .75, .80, .72, .61, .72),
+         "training_rtc": (.89, .88, .83, .79, .70, .80), "acnet": (.90, .87, .84, .76, .68, .79)}
+PAPER_ACNET_PCT = 20
+
+
+def get_preset(name: str, overrides=()) -> KinetixPreset:
+    """A named preset with `name=value` overrides (tuples comma-separated)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose from {', '.join(PRESETS)}")
+    types = {f.name: f.type for f in dataclasses.fields(KinetixPreset)}
+    kw = {}
+    for item in overrides:
+        k, sep, v = item.partition("=")
+        if not sep or k not in types:
+            raise ValueError(f"bad override {item!r}: use name=value with name in {', '.join(types)}")
+        t = types[k]
+        if t.startswith("tuple"):
+            kw[k] = tuple(int(x) if "int" in t else x for x in v.split(",") if x)
+        else:
+            kw[k] = {"int": int, "float": float, "str": str}[t](v)
+    return dataclasses.replace(PRESETS[name], **kw)
+
+
+def parse_stages(text: str) -> list[str]:
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    if names == ["all"]:
+        return list(STAGES)
+    bad = [s for s in names if s not in STAGES]
+    if bad or not names:
+        raise ValueError(f"unknown stage(s) {bad or text!r}; use all or a comma list of {', '.join(STAGES)}")
+    return [s for s in STAGES if s in names]
+
+
+def _write_rows_csv(rows: list[dict], path) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _read_sweep_csv(path) -> list[dict]:
+    ints, strs = {"d", "e", "H", "episodes"}, {"benchmark", "task", "scheme"}
+    with open(path) as f:
+        return [{k: (v if k in strs else int(v) if k in ints else float(v)) for k, v in r.items()}
+                for r in csv.DictReader(f)]
+
+
+def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | None) -> str:
+    """Paper Table I layout: level-mean success per d at e = max(1, d), avg over d > 0, trained share."""
+    delays = sorted({r["d"] for r in rows})
+    head = kw.level_mean_rows(rows, lambda d: max(1, d))
+    names = ks.level_names(kp)
+    out = [f"# Kinetix: success at the first episode end, mean of {len(names)} levels",
+           "", f"H = {kp.horizon}, {kp.flow_steps} Euler steps, e = max(1, d), {kp.eval_envs} episodes per level "
+           f"per cell. Each cell: ours (paper Table I). Params: share trained after the base policy.", "",
+           "| Method | " + " | ".join(f"d={d}" for d in delays) + " | Avg (d>0) | Params (%) |",
+           "|" + "---|" * (len(delays) + 3)]
+    schemes = [s for s in kp.schemes if any(r["scheme"] == s for r in head)]
+    for s in schemes:
+        by_d = {r["d"]: r["success"] for r in head if r["scheme"] == s}
+        paper = PAPER.get(s)
+        cell = lambda v, i: f"{v:.3f}" + (f" ({paper[i]:.2f})" if paper and i is not None else "")  # noqa: E731
+        cells = [cell(by_d[d], d if d <= 4 else None) if d in by_d else "–" for d in delays]
+        pos = [by_d[d] for d in delays if d > 0 and d in by_d]
+        avg = cell(float(np.mean(pos)), 5) if pos else "–"
+        p_pct = f"{pct.get(s, 0):.1f}" + (f" (~{PAPER_ACNET_PCT})" if s == "acnet" else "")
+        out.append(f"| {plots.LABEL.get(s, s)} | " + " | ".join(cells) + f" | {avg} | {p_pct} |")
+    if experts:
+        solve = {n: max(v) for n, v in zip(names, experts["solve"])}
+        flagged = [n for n in names if solve[n] < kp.flag_solve]
+        out += ["", f"Levels whose PPO expert solves < {kp.flag_solve} (kept, flagged): "
+                + (", ".join(f"{n} ({solve[n]:.2f})" for n in flagged) or "none")]
+    out += ["", "## Per level: success averaged over d > 0 at e = max(1, d)", "",
+            "| Level | Expert | " + " | ".join(plots.LABEL.get(s, s) for s in schemes) + " |",
+            "|" + "---|" * (len(schemes) + 2)]
+    for i, n in enumerate(names):
+        ex = f"{max(experts['solve'][i]):.2f}" if experts else "–"
+        vals = []
+        for s in schemes:
+            v = [r["success"] for r in rows if r["task"] == n and r["scheme"] == s and r["d"] > 0
+                 and r["e"] == r["d"]]
+            vals.append(f"{np.mean(v):.3f}" if v else "–")
+        out.append(f"| {n} | {ex} | " + " | ".join(vals) + " |")
+    es = sorted({r["e"] for r in rows})
+    if len(es) > len({max(1, d) for d in delays}):
+        out += ["", "## Full grid: mean success over levels, rows d, columns e", ""]
+        grid = {(r["scheme"], r["d"], r["e"]): r["success"] for r in kw.level_mean_rows(rows)}
+        for s in schemes:
+            out += [f"**{plots.LABEL.get(s, s)}**", "", "| d \\ e | " + " | ".join(map(str, es)) + " |",
+                    "|" + "---|" * (len(es) + 1)]
+            out += [f"| {d} | " + " | ".join(f"{grid[(s, d, e)]:.3f}" if (s, d, e) in grid else ""
+                                            for e in es) + " |" for d in delays]
+            out.append("")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, experts: dict | None, out: pathlib.Path) -> None:
+    sweep.write_csv(rows, out / "sweep.csv")
+    (out / "table.md").write_text(table_md(kp, rows, pct, experts))
+    head = kw.level_mean_rows(rows, lambda d: max(1, d))
+    plots.success_vs_delay(head, out / "success_vs_delay.png",
+                           f"Kinetix ({len(kp.levels)} levels): success vs delay, H={kp.horizon}, e=max(1,d)")
+
+
+class _Stages:
+    """stages.json: one entry per stage (device, command, wall time, rates), kept across commands."""
+
+    def __init__(self, path: pathlib.Path, command: str):
+        self.path, self.command = path, command
+        self.data = json.loads(path.read_text()) if path.exists() else {}
+
+    def record(self, stage: str, wall_s: float, **info) -> None:
+        prov = pipeline.provenance()
+        self.data[stage] = {"command": self.command, "device": prov["device"], "num_devices": prov["num_devices"],
+                            "commit": prov["commit"], "jax": prov["jax"], "date": prov["date"],
+                            "wall_s": round(wall_s, 2), **info}
+        self.path.write_text(json.dumps(self.data, indent=2))
+
+
+def _artifacts(run_dir: pathlib.Path, stage: str) -> list[pathlib.Path]:
+    return {"experts": [run_dir / "experts.npz"], "data": [run_dir / "data.json"],
+            "policies": [pipeline._ckpt(run_dir, s) for s in ks.POLICY_STAGES],
+            "sweep": [run_dir / "sweep_cells.jsonl", run_dir / "sweep.csv", run_dir / "sweep_meta.json"]}[stage]
+
+
+def _check_json_config(path: pathlib.Path, want: dict) -> dict:
+    meta = json.loads(path.read_text())
+    if meta.get("config") != json.loads(json.dumps(want)):
+        raise ValueError(f"{path} was made with other knobs ({meta.get('config')} != {want}): "
+                         f"use another --run-dir or --force")
+    return meta
+
+
+def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=print, command: str = "") -> dict:
+    """Run (or resume) the named stages; returns {stage: what it did}. See the module docstring."""
+    from envs.kinetix import KinetixEnv, stack_levels
+
+    run_dir, out = pathlib.Path(run_dir), pathlib.Path(out_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+    if force:
+        for s in STAGES[STAGES.index(stages[0]):]:
+            for a in _artifacts(run_dir, s):
+                a.unlink(missing_ok=True)
+    book = _Stages(out / "stages.json", command)
+    envs = [KinetixEnv(lv, action_noise=kp.action_noise, max_steps=kp.max_steps) for lv in kp.levels]
+    env, L = envs[0], len(envs)
+    levels = ks.shard_leading(stack_levels(envs), ks.padded(L))
+    k_exp, k_data, k_pol, k_sweep = jax.random.split(jax.random.key(kp.seed), 4)
+    did, memo = {}, {}
+
+    # ---- experts
+    exp_path = run_dir / "experts.npz"
+    if "experts" in stages and not exp_path.exists():
+        t = time.perf_counter()
+        experts, report = ks.train_experts(kp, env, levels, k_exp, log)
+        checkpoint.save(exp_path, {"actor": experts["actor"]}, kp.stage_config("experts"),
+                        extra={"report": report, "n_kept": experts["n_kept"].tolist()})
+        size = exp_path.stat().st_size
+        book.record("experts", time.perf_counter() - t, compile_s=report["compile_s"],
+                    env_steps=report["env_steps"], env_steps_per_s=report["env_steps_per_s"],
+                    train_s=report["train_s"], eval_s=report["eval_s"], artifact_mb=size / 2**20)
+        did["experts"] = "trained"
+        log(f"[experts] wrote {exp_path} ({size / 2**20:.1f} MB)")
+
+    def experts():
+        if "experts" not in memo:
+            if not exp_path.exists():
+                raise FileNotFoundError(f"missing {exp_path}: run --stage experts first")
+            params, _, _, extra = checkpoint.load(exp_path, expected_config=kp.stage_config("experts"))
+            memo["experts"] = ({"actor": params["actor"], "n_kept": np.array(extra["n_kept"], np.int32)},
+                               extra["report"])
+        return memo["experts"]
+
+    if exp_path.exists():
+        rep = experts()[1]
+        _write_rows_csv(ks.experts_rows(kp, rep), out / "experts.csv")
+        did.setdefault("experts", "resumed")
+        flagged = [r["level"] for r in ks.experts_rows(kp, rep) if r["flag"]]
+        log(f"[experts] solve rates: " + ", ".join(f"{n} {max(s):.2f}" for n, s in
+                                                    zip(ks.level_names(kp), rep["solve"]))
+            + (f"; flagged (< {kp.flag_solve}): {', '.join(flagged)}" if flagged else ""))
+
+    # ---- data (kept in memory only; regenerated when a policy stage needs it)
+    data_path = run_dir / "data.json"
+
+    def get_data():
+        if "data" not in memo:
+            t = time.perf_counter()
+            ds, stats, report = ks.collect_data(kp, env, levels, experts()[0], k_data, log)
+            memo["data"] = (ds, stats, report)
+            if data_path.exists():
+                old = _check_json_config(data_path, kp.stage_config("data"))["report"]
+                if not np.allclose(old["obs_mean"], report["obs_mean"], rtol=1e-4, atol=1e-5):
+                    log(f"[data] warning: regenerated data differ from {data_path} (another device?)")
+            else:
+                data_path.write_text(json.dumps({"config": kp.stage_config("data"), "report": report}, indent=2))
+                book.record("data", time.perf_counter() - t, compile_s=report["compile_s"],
+                            env_steps=report["env_steps"], env_steps_per_s=report["env_steps_per_s"],
+                            dataset_gb=report["bytes"] / 2**30)
+            log(f"[data] demo success " + ", ".join(f"{n} {s:.2f}" for n, s in
+                                                    zip(ks.level_names(kp), report["demo_success"])))
+        return memo["data"]
+
+    if "data" in stages:
+        if data_path.exists():
+            _check_json_config(data_path, kp.stage_config("data"))
+            did["data"] = "resumed"
+        else:
+            get_data()
+            did["data"] = "collected"
+
+    # ---- policies
+    if "policies" in stages or "sweep" in stages:
+        missing = [p for p in _artifacts(run_dir, "policies") if not p.exists()]
+        if missing and "policies" not in stages:
+            raise FileNotFoundError(f"missing {', '.join(map(str, missing))}: run --stage policies first")
+        t = time.perf_counter()
+        run_obj, info = ks.train_policies(kp, env, get_data, run_dir, k_pol, log)
+        if missing:
+            steps = {n: v["steps_per_level"] for n, v in info.items() if "steps_per_level" in v}
+            book.record("policies", time.perf_counter() - t, stage_s={n: v["seconds"] for n, v in info.items()},
+                        epoch_s={n: v["history"]["epoch_s"] for n, v in info.items() if "steps_per_level" in v},
+                        steps_per_level_per_epoch=steps, params=ks.param_report(run_obj))
+        did["policies"] = "trained" if missing else "resumed"
+
+    # ---- sweep
+    if "sweep" in stages:
+        csv_path, cells_path, meta_path = _artifacts(run_dir, "sweep")[1], run_dir / "sweep_cells.jsonl", \
+            run_dir / "sweep_meta.json"
+        cfg = kp.stage_config("sweep")
+        pct = {s: sweep.trainable_pct(s, run_obj) for s in kp.schemes}
+        if csv_path.exists():
+            _check_json_config(meta_path, cfg)
+            rows = _read_sweep_csv(csv_path)
+            did["sweep"] = "resumed"
+        else:
+            done = {}
+            if cells_path.exists():
+                for line in cells_path.read_text().splitlines():
+                    c = json.loads(line)
+                    if c["config"] == json.loads(json.dumps(cfg)):
+                        done[(c["scheme"], c["e"])] = c["rows"]
+            if done:
+                log(f"[sweep] resuming: {len(done)} (scheme, e) programs already done")
+
+            def on_cell(s, e, rows):
+                with open(cells_path, "a") as f:
+                    f.write(json.dumps({"config": cfg, "scheme": s, "e": e, "rows": rows}) + "\n")
+
+            t = time.perf_counter()
+            with concurrent.futures.ThreadPoolExecutor(1) as pool:
+                # env-only program compiles beside the sweep's; timed after it, on an idle device
+                prog = pool.submit(kw.compile_env_only, env, levels, kp.eval_envs, kp.env_bench_steps,
+                                   k_sweep) if kp.env_bench_steps else None
+                rows, timing = kw.run_sweep(kp, env, levels, run_obj, k_sweep, done, on_cell, log)
+                bench = kw.env_only_rate(prog.result()) if prog else None
+            if bench:
+                log(f"[sweep] env-only stepping: {bench['env_steps_per_s']:,.0f} env-steps/s "
+                    f"({bench['envs']} envs, compiled in {bench['compile_s']:.1f}s)")
+            sweep.write_csv(rows, csv_path)
+            meta_path.write_text(json.dumps({"config": cfg, "timing": timing, "pct": pct}, indent=2))
+            book.record("sweep", time.perf_counter() - t, compile_s=timing["compile_s"], run_s=timing["run_s"],
+                        env_steps=timing["env_steps"], async_eval_env_steps_per_s=timing["env_steps_per_s"],
+                        env_only_env_steps_per_s=bench and bench["env_steps_per_s"], env_only=bench,
+                        per_scheme=timing["per_scheme"], cells_resumed=len(done))
+            did["sweep"] = "evaluated"
+        write_sweep_outputs(kp, rows, pct, experts()[1] if exp_path.exists() else None, out)
+        log(f"[sweep] wrote {out / 'sweep.csv'}, {out / 'table.md'}")
+        log((out / "table.md").read_text())
+    return did
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description="Kinetix benchmark: PPO experts, imitation data, policies, delay sweep.")
+    ap.add_argument("--preset", default="full", choices=sorted(PRESETS))
+    ap.add_argument("--run-dir", default="runs/kinetix")
+    ap.add_argument("--out", default="experiments/results/kinetix")
+    ap.add_argument("--stage", default="all", help="all, or a comma list of " + ", ".join(STAGES))
+    ap.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE", help="override preset knobs")
+    ap.add_argument("--force", action="store_true", help="redo the named stages and every later one")
+    ap.add_argument("--xla-cache", default=None, metavar="DIR",
+                    help="persistent XLA compilation cache (a rerun, e.g. after a time-out, skips its compiles)")
+    args = ap.parse_args(argv)
+    if args.xla_cache:
+        jax.config.update("jax_compilation_cache_dir", args.xla_cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    kp = get_preset(args.preset, args.set)
+    argv = sys.argv[1:] if argv is None else argv
+    did = run(kp, args.run_dir, args.out, parse_stages(args.stage), args.force,
+              command="python -m acnet_jax.kinetix " + " ".join(argv))
+    print(json.dumps(did))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,516 @@
+"""Kinetix benchmark stages (RTC protocol, paper Table I), each one program over all levels.
+
+Every level shares Kinetix's static and env params, so a level is data (`envs.kinetix.stack_levels`) and
+each stage vmaps over a leading level axis and compiles once:
+
+  experts   PPO (acnet_jax.ppo), vmapped over levels x seeds; solve rate of each expert and of the
+            untrained (random) policy; the best seeds are kept (bfloat16 actors, a few MB).
+  data      imitation data from the kept experts (actions sampled from a uniform mixture of them, env
+            noise on), one jitted scan of auto-resetting envs per collection call, kept on device, raw
+            (normalised per batch in the losses, so no normalised copy exists).
+  policies  the equal-exposure stages of acnet_jax.train with params stacked per level (make_epoch vmapped).
+  sweep     (acnet_jax.kinetix_sweep) rollouts vmapped over levels and envs.
+
+With several devices the level axis is padded to a multiple of the device count (repeating level 0; the
+padding is dropped from every result) and sharded over a 1-D mesh of all devices.
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import os
+import time
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from acnet_jax import acnet as acnet_lib
+from acnet_jax import data, model, optim, pipeline, ppo, schedule, schemes, train
+from acnet_jax.config import DelayDist, FlowConfig, TrainConfig
+from acnet_jax.presets import Preset
+from envs.kinetix import NUM_MOTORS, NUM_THRUSTERS, SHIPPED_LEVELS, SUBSTITUTE_LEVELS
+
+LEVELS = SHIPPED_LEVELS + SUBSTITUTE_LEVELS
+SCHEMES = ("sync", "naive", "rtc", "bid", "training_rtc", "acnet", "acnet_rtc")
+STAGES = ("experts", "data", "policies", "sweep")
+ACT_LO = np.array([-1.0] * NUM_MOTORS + [0.0] * NUM_THRUSTERS, np.float32)
+ACT_HI = np.ones(NUM_MOTORS + NUM_THRUSTERS, np.float32)
+
+
+def _knob(default, stage: str | None):
+    """A preset field; `stage` is the first stage whose results depend on it (resume checks), None: none do."""
+    return field(default=default, metadata={"stage": stage})
+
+
+@dataclass(frozen=True)
+class KinetixPreset:
+    """Every budget of the benchmark as one flat knob (override on the CLI with --set name=value)."""
+    levels: tuple[str, ...] = _knob(LEVELS, "experts")  # names under kinetix/levels/l or level JSON paths
+    max_steps: int = _knob(256, "experts")
+    action_noise: float = _knob(0.1, "experts")
+    seed: int = _knob(0, "experts")
+    # experts: PPO with the RTC settings; ppo_steps = env steps per seed per level
+    ppo_steps: int = _knob(256 * 65_536, "experts")  # 16.8M: 256 updates of 256 envs x 256 steps
+    ppo_seeds: int = _knob(2, "experts")
+    ppo_envs: int = _knob(256, "experts")
+    ppo_rollout: int = _knob(256, "experts")
+    ppo_hidden: int = _knob(256, "experts")
+    ppo_minibatches: int = _knob(8, "experts")
+    ppo_epochs: int = _knob(4, "experts")
+    expert_eval_envs: int = _knob(1024, "experts")
+    keep_experts: int = _knob(2, "experts")      # mixture size: best seeds with solve rate >= good_solve
+    good_solve: float = _knob(0.65, "experts")
+    flag_solve: float = _knob(0.5, "experts")    # a level whose best expert is below this is flagged
+    # data: transitions per level (rounded up to whole collection calls of demo_envs x max_steps)
+    demo_transitions: int = _knob(1_000_000, "data")
+    demo_envs: int = _knob(512, "data")          # envs per level per collection call
+    # policies (H = 8, 5 Euler steps; ~2.2M parameters at width 128, depth 8)
+    horizon: int = _knob(8, "policies")
+    flow_steps: int = _knob(5, "policies")
+    width: int = _knob(128, "policies")
+    depth: int = _knob(8, "policies")
+    heads: int = _knob(4, "policies")
+    latent_tokens: int = _knob(4, "policies")
+    backbone_hidden: int = _knob(256, "policies")
+    batch_size: int = _knob(512, "policies")
+    base_epochs: int = _knob(24, "policies")
+    extra_epochs: int = _knob(8, "policies")
+    num_delays: int = _knob(4, "policies")        # ACNet: delays per cached latent
+    lr: float = _knob(3e-4, "policies")
+    warmup_steps: int = _knob(100, "policies")
+    # sweep
+    eval_envs: int = _knob(2048, "sweep")          # episodes per level per cell
+    delays: tuple[int, ...] = _knob((0, 1, 2, 3, 4), "sweep")
+    grid: str = _knob("full", "sweep")            # full: e in [max(1,d), H-d]; headline: e = max(1,d) only
+    schemes: tuple[str, ...] = _knob(SCHEMES, "sweep")
+    env_bench_steps: int = _knob(256, None)       # env-only stepping for the throughput figure (0 = skip)
+    compile_workers: int = _knob(8, None)         # sweep programs (one per e) compiled in parallel
+
+    def __post_init__(self):
+        if not self.levels or not all(isinstance(lv, str) and lv for lv in self.levels):
+            raise ValueError(f"KinetixPreset.levels must be a non-empty tuple of level names, got {self.levels!r}")
+        if len(set(self.levels)) != len(self.levels):
+            raise ValueError(f"KinetixPreset.levels repeats a level: {self.levels!r}")
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.type == "int" and (isinstance(v, bool) or not isinstance(v, int) or v < (0 if f.name in (
+                    "seed", "env_bench_steps", "warmup_steps") else 1)):
+                raise ValueError(f"KinetixPreset.{f.name} must be a positive int, got {v!r}")
+        if self.keep_experts > self.ppo_seeds:
+            raise ValueError(f"KinetixPreset.keep_experts={self.keep_experts} exceeds ppo_seeds={self.ppo_seeds}")
+        if self.grid not in ("full", "headline"):
+            raise ValueError(f"KinetixPreset.grid must be full|headline, got {self.grid!r}")
+        bad = [s for s in self.schemes if s not in schemes.SCHEMES]
+        if bad or not self.schemes:
+            raise ValueError(f"KinetixPreset.schemes: unknown {bad or self.schemes!r}; choose from {schemes.SCHEMES}")
+        for d in self.delays:
+            schedule.validate(self.horizon, max(1, d), d)
+        ppo_config(self)  # PPO's own checks (minibatches divide the batch, at least one update)
+
+    def stage_config(self, stage: str) -> dict:
+        """The knobs `stage` and the stages before it depend on: an artifact made with others is stale."""
+        upto = STAGES[: STAGES.index(stage) + 1]
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.metadata["stage"] in upto}
+
+
+def level_names(kp: KinetixPreset) -> list[str]:
+    """The task column: a level's file name without .json (names and JSON paths alike)."""
+    return [os.path.splitext(os.path.basename(lv))[0] for lv in kp.levels]
+
+
+def ppo_config(kp: KinetixPreset) -> ppo.PPOConfig:
+    updates = max(1, kp.ppo_steps // (kp.ppo_envs * kp.ppo_rollout))
+    return ppo.PPOConfig(total_steps=kp.ppo_steps, num_envs=kp.ppo_envs, num_steps=kp.ppo_rollout,
+                         hidden=kp.ppo_hidden, num_minibatches=kp.ppo_minibatches, update_epochs=kp.ppo_epochs,
+                         log_every=max(1, updates // 20))
+
+
+def policy_preset(kp: KinetixPreset) -> Preset:
+    """The flow-policy side as an acnet_jax Preset (what deploy / pipeline.Run expect)."""
+    dmax = max(kp.delays)
+    tc = TrainConfig(batch_size=kp.batch_size, base_epochs=kp.base_epochs, extra_epochs=kp.extra_epochs,
+                     num_delays=kp.num_delays, lr=kp.lr, warmup_steps=kp.warmup_steps,
+                     acnet_delays=DelayDist("uniform", dmax), rtc_delays=DelayDist("exp", dmax))
+    return Preset(env="kinetix", benchmark="kinetix", horizon=kp.horizon, e=max(1, dmax), delays=kp.delays,
+                  width=kp.width, depth=kp.depth, heads=kp.heads, latent_tokens=kp.latent_tokens,
+                  backbone_hidden=kp.backbone_hidden, demos=kp.demo_transitions, eval_envs=kp.eval_envs,
+                  schemes=kp.schemes, flow=FlowConfig(num_steps=kp.flow_steps), train=tc)
+
+
+# ------------------------------------------------------------------------------------------------ devices
+
+def padded(n: int) -> int:
+    """n rounded up to a multiple of the device count (the sharded level/run axis)."""
+    k = jax.device_count()
+    return -(-n // k) * k
+
+
+def shard_leading(tree, n_pad: int):
+    """Pad every leaf's leading axis to n_pad (repeating entry 0) and shard it over all devices."""
+    sh = NamedSharding(Mesh(np.array(jax.devices()), ("levels",)), PartitionSpec("levels"))
+
+    def put(x):
+        n = x.shape[0]
+        if n < n_pad:
+            x = x[np.concatenate([np.arange(n), np.zeros(n_pad - n, int)])]
+        return jax.device_put(x, sh)
+
+    return jax.tree.map(put, tree)
+
+
+def _timed_compile(fn, *args):
+    t = time.perf_counter()
+    c = jax.jit(fn).lower(*args).compile()
+    return c, time.perf_counter() - t
+
+
+def _head(tree, n: int):
+    return jax.tree.map(lambda x: x[:n], tree)
+
+
+# ------------------------------------------------------------------------------------------------ experts
+
+class _PPOProgress:
+    """One log line per logged PPO update over all vmapped runs (ppo calls back once per run)."""
+
+    def __init__(self, cfg: ppo.PPOConfig, n_runs: int, log):
+        self.cfg, self.n, self.log, self.pending, self.start = cfg, n_runs, log, {}, None
+
+    def __call__(self, i, ret, succ):
+        i = int(i)
+        vals = self.pending.setdefault(i, [])
+        vals.append((float(ret), float(succ)))
+        if len(vals) < self.n:
+            return
+        del self.pending[i]
+        now, speed = time.perf_counter(), ""
+        if self.start is None:
+            self.start = (now, i)
+        elif i > self.start[1]:
+            rate = (i - self.start[1]) * self.cfg.steps_per_update * self.n / (now - self.start[0])
+            eta = (self.cfg.num_updates - 1 - i) * self.cfg.steps_per_update * self.n / rate
+            speed = f"  {rate:,.0f} env-steps/s  ETA {eta:,.0f}s"
+        r, s = np.array(vals).T
+        mean = lambda x: float(np.nanmean(x)) if np.isfinite(x).any() else float("nan")  # noqa: E731
+        self.log(f"[experts] update {i + 1}/{self.cfg.num_updates}{speed}  return {mean(r):.3f}  "
+                 f"success {mean(s):.3f} (mean of {self.n} runs)")
+
+
+def _round_bf16(tree):
+    return jax.tree.map(lambda x: x.astype(jnp.bfloat16), tree)
+
+
+def train_experts(kp: KinetixPreset, env, levels, key, log=print) -> tuple[dict, dict]:
+    """PPO on every (level, seed), one program. Returns (experts, report).
+
+    experts = {"actor": (L, K, ...) bfloat16 kept actors, "n_kept": (L,) int32}; the report has solve
+    rates (stochastic policy, first episode from reset) of every seed's stored actor and of the untrained one.
+    """
+    cfg = ppo_config(kp)
+    L, S = len(kp.levels), kp.ppo_seeds
+    R = padded(L * S)
+    run_levels = jax.tree.map(lambda x: jnp.repeat(x, S, axis=0), levels)  # run r: level r // S, seed r % S
+    k_train, k_eval = jax.random.split(key)
+    run_levels, keys = shard_leading((run_levels, jax.random.split(k_train, L * S)), R)
+    progress = _PPOProgress(cfg, R, log)
+    fn = jax.vmap(lambda lv, k: ppo.make_train(env.with_level(lv), cfg, progress)(k))
+    n_eval = kp.expert_eval_envs
+    ev = jax.vmap(lambda lv, actor, k: ppo.evaluate(env.with_level(lv), {"actor": actor}, k, n_eval))
+    eval_keys = shard_leading(jax.random.split(k_eval, L * S), R)
+    # The random-policy baseline is each run's untrained init (the same draw as PPO's own init).
+    init_actors = shard_leading(jax.vmap(lambda k: ppo.init_params(jax.random.split(k, 3)[0], env.obs_dim,
+                                                                   env.action_dim, cfg)["actor"])(keys), R)
+    log(f"[experts] PPO: {L} levels x {S} seeds, {cfg.num_updates} updates of {cfg.steps_per_update:,} steps "
+        f"({cfg.num_updates * cfg.steps_per_update:,} env steps per run); compiling...")
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        ev_future = pool.submit(_timed_compile, ev, run_levels, init_actors, eval_keys)  # overlaps training
+        compiled, t_compile = _timed_compile(fn, run_levels, keys)
+        log(f"[experts] compiled in {t_compile:.1f}s")
+        t = time.perf_counter()
+        params, metrics = jax.block_until_ready(compiled(run_levels, keys))
+        jax.effects_barrier()
+        t_train = time.perf_counter() - t
+        ev_c, t_ev_compile = ev_future.result()
+
+    # Evaluate exactly what is stored: the bfloat16-rounded weights.
+    actors = shard_leading(jax.tree.map(lambda x: x.astype(jnp.float32), _round_bf16(params["actor"])), R)
+    t = time.perf_counter()
+    solve = np.asarray(ev_c(run_levels, actors, eval_keys))[: L * S].reshape(L, S)
+    random_solve = np.asarray(ev_c(run_levels, init_actors, eval_keys))[: L * S].reshape(L, S)
+    t_eval = time.perf_counter() - t
+
+    kept, n_kept = [], []
+    for lv in range(L):
+        order = [int(s) for s in np.argsort(-solve[lv], kind="stable")]
+        good = [s for s in order if solve[lv, s] >= kp.good_solve][: kp.keep_experts] or order[:1]
+        n_kept.append(len(good))
+        kept.append(good + [good[0]] * (kp.keep_experts - len(good)))  # fixed K slots: unused ones repeat the best
+    flat = np.array([lv * S + s for lv, ks in enumerate(kept) for s in ks])
+    chosen = jax.tree.map(lambda x: np.asarray(x)[flat].reshape((L, kp.keep_experts) + x.shape[1:]),
+                          _round_bf16(_head(params["actor"], L * S)))
+    curve = np.asarray(metrics["success_rate"])[: L * S].reshape(L, S, -1)
+    env_steps = L * S * cfg.num_updates * cfg.steps_per_update
+    report = {
+        "levels": list(kp.levels), "solve": solve.tolist(), "random_solve": random_solve.mean(1).tolist(),
+        "kept": [k[:n] for k, n in zip(kept, n_kept)],
+        "mixture_solve": [float(solve[lv, kept[lv][:n_kept[lv]]].mean()) for lv in range(L)],
+        "final_train_success": np.nanmean(curve[..., -max(1, curve.shape[-1] // 10):], -1).tolist(),
+        "compile_s": t_compile + t_ev_compile, "train_s": t_train, "eval_s": t_eval, "env_steps": env_steps,
+        "env_steps_per_s": env_steps / t_train, "eval_env_steps": 2 * L * S * n_eval * env.max_steps,
+    }
+    return {"actor": chosen, "n_kept": np.array(n_kept, np.int32)}, report
+
+
+def experts_rows(kp: KinetixPreset, report: dict) -> list[dict]:
+    """experts.csv rows: per-level solve rates; `flag` marks a level whose best expert is below flag_solve."""
+    subs = dict(zip(SUBSTITUTE_LEVELS, ("catapult", "cartpole_thrust", "catcher_v3", "trampoline")))
+    rows = []
+    for i, lv in enumerate(level_names(kp)):
+        solve = report["solve"][i]
+        best = max(solve)
+        rows.append({"level": lv, "stands_in_for": subs.get(lv, ""), "seeds": len(solve),
+                     "solve_per_seed": " ".join(f"{s:.3f}" for s in solve), "best_solve": round(best, 4),
+                     "kept_seeds": " ".join(map(str, report["kept"][i])),
+                     "mixture_solve": round(report["mixture_solve"][i], 4),
+                     "random_solve": round(report["random_solve"][i], 4),
+                     "flag": f"below {kp.flag_solve}" if best < kp.flag_solve else ""})
+    return rows
+
+
+# ------------------------------------------------------------------------------------------------ data
+
+def _chunk_targets(actions, done, horizon: int):
+    """Chunks of the next `horizon` actions for every step of (T, E) auto-reset rollouts.
+
+    An action belongs to a step's chunk while no episode end (done at step j: j was the episode's last step)
+    lies in between and it is inside the window; past that the chunk repeats the episode's last action and
+    is masked, as data.from_episodes pads and masks at an episode end. Returns (T, E, H, A), (T, E, H).
+    """
+    T, E = done.shape
+    j = jnp.arange(T)[:, None] + jnp.arange(horizon)[None]                     # (T, H) step of chunk slot h
+    done_pad = jnp.concatenate([done, jnp.ones((horizon, E), bool)], 0)
+    ended = done_pad[jnp.maximum(j - 1, 0)] & (jnp.arange(horizon) >= 1)[None, :, None]   # (T, H, E)
+    alive = jnp.cumprod(~ended, axis=1).astype(bool) & (j < T)[..., None]
+    last = jnp.arange(T)[:, None] + alive.sum(1) - 1                           # (T, E) last step of the chunk
+    src = jnp.minimum(j[..., None], last[:, None, :])                          # (T, H, E)
+    chunks = actions[src, jnp.arange(E)[None, None, :]]                        # (T, H, E, A)
+    return chunks.transpose(0, 2, 1, 3), alive.transpose(0, 2, 1)
+
+
+def _collect_level(env, kp: KinetixPreset, level, actors, n_kept, key):
+    """One level, demo_envs auto-resetting envs x max_steps steps of the expert mixture -> raw ChunkDataset."""
+    E, T = kp.demo_envs, kp.max_steps
+    env = env.with_level(level)
+    k_idx, k_run = jax.random.split(key)
+    ts0 = jax.vmap(env.reset)(jax.random.split(key, E))  # a fixed level: every reset is the same state
+    lo, hi = jnp.asarray(ACT_LO), jnp.asarray(ACT_HI)
+
+    def step(carry, k):
+        ts, idx = carry
+        ka, ks, ki = jax.random.split(k, 3)
+        means = jax.vmap(lambda a: ppo.policy_action({"actor": a}, ts.obs, ka, deterministic=True))(actors)
+        mean = means[idx, jnp.arange(E)]                                       # each env's expert
+        act = mean + jnp.exp(actors["log_std"][idx]) * jax.random.normal(ka, mean.shape)
+        nts = jax.vmap(env.step)(ts.state, act, jax.random.split(ks, E))       # the env adds noise, clips
+        nxt = ppo._where_done(nts.done, ts0, nts)
+        idx = jnp.where(nts.done, jax.random.randint(ki, (E,), 0, n_kept), idx)  # new episode, new expert
+        # Stored: the sampled command clipped to the bounds (what reaches the env, before its noise).
+        return (nxt, idx), (ts.obs, jnp.clip(act, lo, hi), nts.done, nts.success)
+
+    idx0 = jax.random.randint(k_idx, (E,), 0, n_kept)
+    _, (obs, act, done, succ) = jax.lax.scan(step, (ts0, idx0), jax.random.split(k_run, T))
+    chunks, mask = _chunk_targets(act, done, kp.horizon)
+    flat = lambda x: x.reshape((T * E,) + x.shape[2:])  # noqa: E731
+    ds = data.ChunkDataset(obs=flat(obs), task=jnp.zeros((T * E,), jnp.int32), chunks=flat(chunks), mask=flat(mask))
+    return ds, {"episodes": done.sum(), "successes": (done & succ).sum()}
+
+
+def collect_data(kp: KinetixPreset, env, levels, experts: dict, key, log=print):
+    """Imitation data for every level: (raw stacked ChunkDataset (Lp, N, ...), NormStats (Lp, ...), report).
+
+    Each call collects demo_envs x max_steps transitions per level for all levels at once and writes them into
+    a preallocated buffer in place, so the device holds the dataset once plus one call's worth.
+    """
+    L = len(kp.levels)
+    Lp = padded(L)
+    per_call = kp.demo_envs * kp.max_steps
+    calls = -(-kp.demo_transitions // per_call)
+    n = calls * per_call
+    actors = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), experts["actor"])
+    args = shard_leading((levels, actors, jnp.asarray(experts["n_kept"])), Lp)
+    fn = jax.vmap(lambda lv, a, nk, k: _collect_level(env, kp, lv, a, nk, k))
+    keys = [shard_leading(jax.random.split(k, L), Lp) for k in jax.random.split(key, calls)]
+    log(f"[data] {L} levels x {n:,} transitions ({calls} calls of {kp.demo_envs} envs x {kp.max_steps} steps); "
+        f"compiling...")
+    collect, t_compile = _timed_compile(fn, *args, keys[0])
+    sh = NamedSharding(Mesh(np.array(jax.devices()), ("levels",)), PartitionSpec("levels"))
+    shapes = jax.tree.map(lambda s: jax.ShapeDtypeStruct((s.shape[0], n) + s.shape[2:], s.dtype),
+                          jax.eval_shape(fn, *args, keys[0])[0])
+    buf = jax.jit(lambda: jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes), out_shardings=sh)()
+    write = jax.jit(lambda b, p, off: jax.tree.map(
+        lambda x, y: jax.lax.dynamic_update_slice_in_dim(x, y, off, axis=1), b, p), donate_argnums=0)
+    episodes = successes = 0
+    t0 = time.perf_counter()
+    for c in range(calls):
+        piece, info = collect(*args, keys[c])
+        buf = write(buf, piece, c * per_call)
+        episodes = episodes + info["episodes"]
+        successes = successes + info["successes"]
+        if c == 0 or c + 1 == calls or (c + 1) % max(1, calls // 10) == 0:
+            jax.block_until_ready(buf)
+            el = time.perf_counter() - t0
+            rate = (c + 1) * per_call * Lp / el
+            log(f"[data] call {c + 1}/{calls}  {rate:,.0f} env-steps/s  ETA {(calls - c - 1) * per_call * Lp / rate:.0f}s")
+    jax.block_until_ready(buf)
+    t_run = time.perf_counter() - t0
+    act = buf.chunks[:, :, 0]  # slot 0 is every step's own action
+    stats = data.NormStats(obs_min=buf.obs.min(1), obs_max=buf.obs.max(1), act_min=act.min(1), act_max=act.max(1))
+    episodes, successes = np.asarray(episodes)[:L], np.asarray(successes)[:L]
+    report = {"transitions_per_level": n, "episodes": episodes.tolist(),
+              "demo_success": (successes / np.maximum(episodes, 1)).tolist(),
+              "obs_mean": np.asarray(buf.obs[:L].mean((1, 2))).tolist(),  # a fingerprint to check a regeneration
+              "compile_s": t_compile, "collect_s": t_run, "env_steps": L * n, "env_steps_per_s": Lp * n / t_run,
+              "bytes": int(sum(x.nbytes for x in jax.tree.leaves(buf)))}
+    return buf, stats, report
+
+
+# ------------------------------------------------------------------------------------------------ policies
+
+def _normalized(loss_fn):
+    """The raw dataset is normalised per batch with the level's stats (frozen["stats"])."""
+    def f(trainable, frozen, batch, key):
+        s = frozen["stats"]
+        batch = batch.replace(obs=data.normalize_obs(s, batch.obs), chunks=data.normalize_act(s, batch.chunks))
+        return loss_fn(trainable, frozen["model"], batch, key)
+    return f
+
+
+def _vmapped_epoch(loss_fn, tcfg: TrainConfig):
+    """train.make_epoch vmapped over the level axis: one compile serves every level."""
+    return jax.jit(jax.vmap(train.make_epoch(_normalized(loss_fn), train.optim_config(tcfg), tcfg.batch_size)))
+
+
+def _stacked_epochs(name, ep, trainable, opt, frozen, ds, key, epochs, tcfg: TrainConfig, n_levels, log):
+    """train.run_epochs over a vmapped epoch `ep`; history = level means plus the last epoch per level."""
+    lp = ds.obs.shape[0]
+    per_level, seconds = [], []
+
+    def epoch(tr, op, fr, d, k):
+        t = time.perf_counter()
+        tr, op, m = ep(tr, op, fr, d, jax.random.split(k, lp))
+        per_level.append(jax.tree.map(lambda x: np.asarray(x)[:n_levels].tolist(), m))
+        seconds.append(time.perf_counter() - t)  # the first includes the compile
+        return tr, op, jax.tree.map(lambda x: jnp.mean(x[:n_levels]), m)
+
+    steps = ds.obs.shape[1] // tcfg.batch_size
+    tr, op, hist = train.run_epochs(name, epoch, trainable, opt, frozen, ds, key, epochs, tcfg.batch_size, log,
+                                    steps_per_epoch=steps)
+    return tr, op, {"mean": hist, "last_per_level": per_level[-1] if per_level else {}, "epoch_s": seconds}
+
+
+POLICY_STAGES = ("base24", "base", "training_rtc", "acnet")
+
+
+def policy_run_config(kp: KinetixPreset, env) -> dict:
+    p = policy_preset(kp)
+    return {**pipeline.run_config(p, pipeline.model_config(p, env)), "kinetix": kp.stage_config("policies")}
+
+
+def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) -> tuple[pipeline.Run, dict]:
+    """The four equal-exposure stages for all levels at once; each resumes from its checkpoint in run_dir.
+
+    get_data() -> (raw ds, stats, report) is only called when some stage still has to train.
+    """
+    p = policy_preset(kp)
+    cfg = pipeline.model_config(p, env)
+    rc = policy_run_config(kp, env)
+    tc, L = p.train, len(kp.levels)
+    k24, kb, kr, ka = jax.random.split(key, 4)
+    out, info, cache = {}, {}, {}
+
+    def dataset():
+        if "ds" not in cache:
+            cache["ds"], cache["stats"], _ = get_data()
+            if cache["ds"].obs.shape[1] < tc.batch_size:
+                raise ValueError(f"demo_transitions gives {cache['ds'].obs.shape[1]} chunks per level, "
+                                 f"fewer than batch_size={tc.batch_size}")
+        return cache["ds"], cache["stats"]
+
+    def stage(name, fn):
+        path = pipeline._ckpt(run_dir, name)
+        if path.exists():
+            params, _, norm, extra = pipeline.checkpoint.load(path, expected_config=rc)
+            log(f"[{name}] resumed from {path}")
+            out[name], info[name] = params, extra
+            cache.setdefault("stats", data.NormStats.from_dict(norm))
+            return params
+        ds, stats = dataset()
+        t = time.perf_counter()
+        params, hist = fn(ds, stats)
+        extra = {"history": hist, "seconds": time.perf_counter() - t,
+                 "steps_per_level": (ds.obs.shape[1] // tc.batch_size)}
+        pipeline.checkpoint.save(path, jax.device_get(_head(params, L)), rc,
+                                 jax.device_get(_head(stats, L)).to_dict(), extra=extra)
+        out[name], info[name] = params, extra
+        return params
+
+    def init_keys(k):
+        return shard_leading(jax.random.split(k, L), padded(L))
+
+    def fz(stats, m=None):
+        return {"stats": stats, "model": {} if m is None else m}
+
+    base_epoch = []  # one compiled base epoch for base24 and its continuation
+
+    def base_ep():
+        if not base_epoch:
+            base_epoch.append(_vmapped_epoch(train.base_loss_fn(cfg, p.flow), tc))
+        return base_epoch[0]
+
+    def do_base24(ds, stats):
+        params = jax.jit(jax.vmap(lambda k: model.init(k, cfg)))(init_keys(jax.random.fold_in(k24, 0)))
+        params, opt, h = _stacked_epochs("base", base_ep(), params,
+                                         jax.vmap(optim.init)(params), fz(stats), ds, k24, tc.base_epochs, tc, L, log)
+        return {"params": params, "opt": pipeline._opt_to_dict(opt)}, h
+
+    def stacked(tree):  # a loaded checkpoint holds the L real levels: pad and shard like the data
+        return shard_leading(tree, padded(L))
+
+    b24 = stacked(stage("base24", do_base24))
+
+    def do_base(ds, stats):
+        params, _, h = _stacked_epochs("base+", base_ep(), b24["params"],
+                                       pipeline._opt_from_dict(b24["opt"]), fz(stats), ds, kb, tc.extra_epochs,
+                                       tc, L, log)
+        return {"params": params}, h
+
+    def do_trtc(ds, stats):
+        params, _, h = _stacked_epochs("training_rtc", _vmapped_epoch(train.training_rtc_loss_fn(cfg, p.flow, tc), tc),
+                                       b24["params"],
+                                       jax.vmap(optim.init)(b24["params"]), fz(stats), ds, kr, tc.extra_epochs,
+                                       tc, L, log)
+        return {"params": params}, h
+
+    def do_acnet(ds, stats):
+        frozen, head = acnet_lib.split(b24["params"])
+        init = jax.vmap(lambda k, pool: acnet_lib.init(k, cfg, p.acnet, pool))
+        tr = {"pool": head["pool"], "acnet": init(init_keys(jax.random.fold_in(ka, 0)), head["pool"])}
+        tr, _, h = _stacked_epochs("acnet", _vmapped_epoch(train.acnet_loss_fn(cfg, p.acnet, p.flow, tc), tc), tr,
+                                   jax.vmap(optim.init)(tr), fz(stats, frozen), ds, ka, tc.extra_epochs, tc, L, log)
+        return {"trainable": tr}, h
+
+    base = stacked(stage("base", do_base))["params"]
+    trtc = stacked(stage("training_rtc", do_trtc))["params"]
+    acn = stacked(stage("acnet", do_acnet))["trainable"]
+    stats = stacked(cache["stats"])
+    run = pipeline.Run(p, cfg, stats, base, trtc, acnet_lib.split(b24["params"])[0], acn)
+    return run, info
+
+
+def param_report(run: pipeline.Run) -> dict:
+    """The Params column for one level's policy (every level has the same architecture)."""
+    one = lambda t: jax.tree.map(lambda x: x[0], t)  # noqa: E731
+    return acnet_lib.param_report(one(run.base), one(run.acnet_trainable["acnet"]))

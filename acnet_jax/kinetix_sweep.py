@@ -1,0 +1,198 @@
+"""Kinetix delay sweep: every (scheme, d, e) cell on all levels, one compiled program per e.
+
+A cell is acnet_jax.rollout's batched episode, vmapped over levels (each with its own params and
+normalisation) and envs. Schemes enter through one `lax.switch` on an index that is traced but not
+vmapped, so only the chosen scheme runs and one program per e serves every scheme and every d (d is
+traced as in deploy.make_rollout). Kinetix's physics dominates compile time, so this is 8 programs for the
+full grid instead of 8 per scheme; they are compiled ahead in a thread pool while finished ones run.
+Sync is naive at d = 0 (the robot waits: the episode does not depend on d), reused for every d.
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from acnet_jax import deploy, pipeline, rollout, schemes, sweep
+from acnet_jax.kinetix_stages import ACT_HI, ACT_LO, KinetixPreset, level_names, padded, shard_leading
+
+
+def sweep_grid(kp: KinetixPreset) -> dict[int, list[int]]:
+    """e -> the delays evaluated at that e (d <= e, d + e <= H)."""
+    grid: dict[int, list[int]] = {}
+    for d in kp.delays:
+        es = [max(1, d)] if kp.grid == "headline" else range(max(1, d), kp.horizon - d + 1)
+        for e in es:
+            grid.setdefault(e, []).append(d)
+    return {e: sorted(ds) for e, ds in sorted(grid.items())}
+
+
+def branches(kp: KinetixPreset) -> list[str]:
+    """The schemes compiled into each program (sync runs as naive at d = 0)."""
+    names = ["naive" if s == "sync" else s for s in kp.schemes]
+    firsts = [schemes.FIRST_CHUNK.get(s, s) for s in names]
+    return list(dict.fromkeys(names + firsts))
+
+
+def _cell_fn(run: pipeline.Run, env, names: list[str], e: int):
+    """(levels, stats, params, keys (Lp, N), d, scheme index, first-chunk index) -> summary Trace (Lp, N)."""
+    p = run.preset
+    fns = [schemes.make_scheme(s, run.cfg, p.flow, e, p.acnet) for s in names]
+    spec = rollout.RolloutSpec(horizon=p.horizon, e=e, num_cycles=-(-env.max_steps // e),
+                               translational_dims=tuple(env.translational_dims))
+
+    def one(level, stats, params, keys, d, si, fi):
+        encode, to_env = deploy.policy_fns(dataclasses.replace(run, stats=stats))
+
+        def scheme(*a):
+            return jax.lax.switch(si, fns, *a)
+
+        def first(*a):
+            return jax.lax.switch(fi, fns, *a)
+
+        return rollout.make_batch_rollout(env.with_level(level), encode, scheme, to_env, spec, True, first)(
+            params, keys, d)
+
+    return jax.vmap(one, (0, 0, 0, 0, None, None, None))
+
+
+def _scheme_params(run: pipeline.Run, scheme: str) -> dict:
+    # Every branch gets the same pytree: the scheme's policy plus ACNet's params (ignored by the others).
+    return {**run.scheme_params(scheme), "acnet": run.acnet_trainable["acnet"]}
+
+
+def compile_env_only(env, levels, n_envs: int, steps: int, key) -> dict:
+    """Env-only stepping (uniform random commands in the bounds), vmapped over levels x envs, compiled.
+
+    Pass the result to `env_only_rate`; compile it while something else runs.
+    """
+    lp = jax.tree.leaves(levels)[0].shape[0]
+    lo, hi = jnp.asarray(ACT_LO), jnp.asarray(ACT_HI)
+
+    def one(level, k):
+        e = env.with_level(level)
+        ts = jax.vmap(e.reset)(jax.random.split(k, n_envs))
+
+        def body(ts, kk):
+            ka, ks = jax.random.split(kk)
+            a = jax.random.uniform(ka, (n_envs, e.action_dim), minval=lo, maxval=hi)
+            return jax.vmap(e.step)(ts.state, a, jax.random.split(ks, n_envs)), None
+
+        ts, _ = jax.lax.scan(body, ts, jax.random.split(k, steps))
+        return ts.t.sum()
+
+    keys = shard_leading(jax.random.split(key, lp), lp)
+    t = time.perf_counter()
+    fn = jax.jit(jax.vmap(one)).lower(levels, keys).compile()
+    # Every step is computed, also after an episode's end (the state is frozen by a select), as in the sweep.
+    return {"fn": fn, "args": (levels, keys), "compile_s": time.perf_counter() - t,
+            "env_steps": lp * n_envs * steps, "envs": lp * n_envs}
+
+
+def env_only_rate(prog: dict) -> dict:
+    """One warm run of `compile_env_only`'s program: env-steps/s with no policy in the loop."""
+    jax.block_until_ready(prog["fn"](*prog["args"]))  # warm-up run
+    t = time.perf_counter()
+    jax.block_until_ready(prog["fn"](*prog["args"]))
+    el = time.perf_counter() - t
+    return {"env_steps": prog["env_steps"], "seconds": el, "env_steps_per_s": prog["env_steps"] / el,
+            "compile_s": prog["compile_s"], "envs": prog["envs"]}
+
+
+def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells: dict | None = None,
+              on_cell=None, log=print) -> tuple[list[dict], dict]:
+    """Every (scheme, e, d) cell on all levels (`levels` padded and sharded). Returns (rows, timing).
+
+    done_cells: {(scheme, e): rows} already computed (resume); on_cell(scheme, e, rows) is called after each
+    finished (scheme, e) so the caller can persist it. Random numbers are shared per d across schemes and e
+    (paired comparison); levels get distinct streams.
+    """
+    L, names = len(kp.levels), level_names(kp)
+    lp = padded(L)
+    grid = sweep_grid(kp)
+    done_cells = dict(done_cells or {})
+    todo = {e: [s for s in kp.schemes if (s, e) not in done_cells] for e in grid}
+    todo = {e: ss for e, ss in todo.items() if ss}
+    keys = {d: shard_leading(jax.random.split(jax.random.fold_in(key, d), L * kp.eval_envs).reshape(L, -1), lp)
+            for d in set(kp.delays) | {0}}
+    bnames = branches(kp)
+    branch = {s: "naive" if s == "sync" else s for s in kp.schemes}
+    idx = {s: bnames.index(b) for s, b in branch.items()}
+    fidx = {s: bnames.index(schemes.FIRST_CHUNK.get(b, b)) for s, b in branch.items()}
+    params = {s: _scheme_params(run, s) for s in kp.schemes}
+    i32 = jnp.int32
+
+    def compile_e(e):
+        t = time.perf_counter()
+        fn = jax.jit(_cell_fn(run, env, bnames, e)).lower(levels, run.stats, params[kp.schemes[0]], keys[0],
+                                                         i32(0), i32(0), i32(0)).compile()
+        return fn, time.perf_counter() - t
+
+    timing = {"compile_s": 0.0, "run_s": 0.0, "env_steps": 0, "programs": len(todo), "per_scheme": {}}
+    rows = [r for rs in done_cells.values() for r in rs]
+    n_runs = sum(1 if s == "sync" else len(grid[e]) for e, ss in todo.items() for s in ss)
+    t0, finished = time.perf_counter(), 0
+    if todo:
+        log(f"[sweep] compiling {len(todo)} programs (one per e, {len(bnames)} schemes each) with "
+            f"{kp.compile_workers} threads; {n_runs} cells of {L} levels x {kp.eval_envs} episodes")
+    with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, kp.compile_workers)) as pool:
+        futs = {pool.submit(compile_e, e): e for e in todo}
+        for fut in concurrent.futures.as_completed(futs):
+            e = futs[fut]
+            fn, t_c = fut.result()
+            timing["compile_s"] += t_c
+            for s in todo[e]:
+                cell_rows = []
+                # sync: the robot waits for every chunk, so its episode is naive's at d = 0 whatever d is
+                run_ds = [0] if s == "sync" else grid[e]
+                for d in run_ds:
+                    t = time.perf_counter()
+                    tr = jax.device_get(fn(levels, run.stats, params[s], keys[d], i32(d), i32(idx[s]), i32(fidx[s])))
+                    el = time.perf_counter() - t
+                    steps = lp * kp.eval_envs * (-(-kp.max_steps // e)) * e
+                    timing["run_s"] += el
+                    timing["env_steps"] += steps
+                    ps = timing["per_scheme"].setdefault(s, {"run_s": 0.0, "env_steps": 0})
+                    ps["run_s"] += el
+                    ps["env_steps"] += steps
+                    cell = [sweep.cell_row(run.preset, names[i], s, d, e, jax.tree.map(lambda x: x[i], tr))
+                            for i in range(L)]
+                    cell_rows += cell if s != "sync" else [dict(r, d=int(dd)) for dd in grid[e] for r in cell]
+                    finished += 1
+                    el_all = time.perf_counter() - t0
+                    log(f"[sweep] {s:>12} e={e} d={d}  success {np.mean([r['success'] for r in cell]):.3f} "
+                        f"(mean of {L} levels)  {steps / el:,.0f} env-steps/s  ({finished}/{n_runs}, "
+                        f"{el_all:.0f}s, ETA {el_all / finished * (n_runs - finished):.0f}s)")
+                rows += cell_rows
+                if on_cell is not None:
+                    on_cell(s, e, cell_rows)
+    timing["wall_s"] = time.perf_counter() - t0
+    timing["env_steps_per_s"] = timing["env_steps"] / timing["run_s"] if timing["run_s"] else None
+    for ps in timing["per_scheme"].values():
+        ps["env_steps_per_s"] = ps["env_steps"] / ps["run_s"]
+    order = {s: i for i, s in enumerate(kp.schemes)}
+    rows.sort(key=lambda r: (order[r["scheme"]], r["d"], r["e"], names.index(r["task"])))
+    return rows, timing
+
+
+def level_mean_rows(rows: list[dict], e_of_d=None) -> list[dict]:
+    """Rows averaged over levels per (scheme, d, e); with e_of_d only the cells at e = e_of_d(d)."""
+    groups: dict = {}
+    for r in rows:
+        if e_of_d is None or r["e"] == e_of_d(r["d"]):
+            groups.setdefault((r["scheme"], r["d"], r["e"]), []).append(r)
+    out = []
+    for (s, d, e), rs in groups.items():
+        out.append({**rs[0], "task": "mean", "episodes": sum(r["episodes"] for r in rs),
+                    "success": float(np.mean([r["success"] for r in rs])),
+                    # independent levels: the SE of a mean of L cells
+                    "success_se": float(math.sqrt(sum(r["success_se"] ** 2 for r in rs)) / len(rs)),
+                    "jerk": float(np.mean([r["jerk"] for r in rs])),
+                    "handoff_jump": float(np.mean([r["handoff_jump"] for r in rs])),
+                    "mean_length": float(np.mean([r["mean_length"] for r in rs]))})
+    return out

@@ -1,0 +1,104 @@
+"""Small end-to-end run on the real MJX testbed: every stage, resume, the sweep's files, MCAP, and ACNet
+smoothing the handoff relative to naive stitching."""
+import csv
+import dataclasses
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from acnet_jax import checkpoint, pipeline, presets, sweep
+from acnet_jax.config import TrainConfig
+from envs.registry import scripted_demos
+
+# CI-sized: a boundary term (paper eq. 7) so that a few hundred ACNet steps visibly shape the handoff.
+PRESET = presets.get("tiny", demos=64, eval_envs=32, delays=(0, 2), schemes=("naive", "rtc", "acnet"),
+                     train=TrainConfig(batch_size=64, base_epochs=4, extra_epochs=6, num_delays=2,
+                                       warmup_steps=5, boundary_weight=1.0))
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("run")
+    env = presets.make_env(PRESET)
+    summary = pipeline.train_run(PRESET, env, run_dir, scripted_demos, seed=0)
+    return env, run_dir, summary
+
+
+@pytest.fixture(scope="module")
+def swept(trained, tmp_path_factory):
+    env, run_dir, _ = trained
+    out = tmp_path_factory.mktemp("sweep")
+    run = pipeline.load_run(PRESET, env, run_dir)
+    rows = sweep.run_sweep(PRESET, env, run, out, mcap=True, mcap_episodes=2)
+    return out, rows
+
+
+def test_every_stage_writes_a_checkpoint_and_resumes(trained):
+    env, run_dir, summary = trained
+    for s in pipeline.STAGES:
+        assert (run_dir / f"{s}.ckpt").exists()
+    assert summary["demos"]["expert_success"] > 0.9
+    assert 0 < summary["params"]["trainable_pct"] < 100
+    logs = []
+    pipeline.train_run(PRESET, env, run_dir, scripted_demos, seed=0, log=logs.append)
+    assert sum("resumed" in line for line in logs) == len(pipeline.STAGES)
+    assert not any("epoch" in line for line in logs)
+
+
+def test_sweep_files(swept):
+    out, rows = swept
+    with open(out / "sweep.csv") as f:
+        got = list(csv.DictReader(f))
+    assert list(got[0].keys()) == sweep.COLUMNS
+    assert {(r["scheme"], int(r["d"])) for r in got} == {(s, d) for s in PRESET.schemes for d in PRESET.delays}
+    assert all(int(r["episodes"]) == PRESET.eval_envs for r in got)
+    table = (out / "table.md").read_text()
+    for label in ("Naive Async", "RTC", "ACNet"):
+        assert f"| {label} |" in table
+    for png in ("success_vs_delay.png", "jerk_trace.png"):
+        assert (out / png).stat().st_size > 5000
+
+
+def test_mcap_from_the_sweep_reads_back(swept):
+    out, _ = swept
+    path = out / "mcap" / "acnet_d2.mcap"
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = {c.topic: c for c in summary.channels.values()}
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert meta["acnet"]["scheme"] == "acnet" and meta["acnet"]["d"] == "2"
+    for ep in ("/ep0", "/ep1"):
+        for kind in ("action", "chunk", "delay_action", "switch", "jerk"):
+            assert f"{ep}/{kind}" in topics
+    counts = summary.statistics.channel_message_counts
+    n_actions = counts[topics["/ep0/action"].id]
+    assert n_actions >= 1 and counts[topics["/ep0/jerk"].id] == max(n_actions - 2, 0)
+    for c in topics.values():
+        assert summary.schemas[c.schema_id].encoding == "jsonschema" and c.message_encoding == "json"
+
+
+def test_acnet_handoff_below_naive(swept):
+    _, rows = swept
+    by = {(r["scheme"], r["d"]): r for r in rows}
+    assert by[("acnet", 2)]["handoff_jump"] < by[("naive", 2)]["handoff_jump"]
+
+
+def test_corrupt_checkpoint_is_named(trained, tmp_path):
+    env, run_dir, _ = trained
+    bad = tmp_path / "run"
+    bad.mkdir()
+    for s in pipeline.STAGES:
+        (bad / f"{s}.ckpt").write_bytes((run_dir / f"{s}.ckpt").read_bytes())
+    raw = (bad / "acnet.ckpt").read_bytes()
+    (bad / "acnet.ckpt").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(checkpoint.CheckpointError, match="acnet.ckpt"):
+        pipeline.load_run(PRESET, env, bad)
+
+
+def test_mismatched_config_is_refused(trained):
+    env, run_dir, _ = trained
+    other = dataclasses.replace(PRESET, width=PRESET.width * 2)
+    with pytest.raises(checkpoint.CheckpointError, match="width"):
+        pipeline.load_run(other, env, run_dir)

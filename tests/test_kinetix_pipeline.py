@@ -1,0 +1,209 @@
+"""The Kinetix benchmark pipeline (acnet_jax.kinetix) on CPU: the `tiny` preset on two real levels.
+
+One module fixture runs every stage once, stage by stage as on the GPU (experts; data + policies; sweep),
+then the whole CLI again, which must resume everything. Kinetix compiles slowly on 2 cores (~20-35 s per
+program with the physics in it; the pipeline has six), so the run takes about 5 minutes; the other tests
+are cheap and reuse its artifacts.
+
+gears is the cheap honest PPO check: a uniform-ish random policy solves it sometimes (~0.13 measured), and
+24 tiny PPO updates reach ~0.5; grasp_easy (an RTC level) is not learnt at this budget and gets flagged.
+"""
+import csv
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from acnet_jax import checkpoint, data, kinetix, sweep
+from acnet_jax import kinetix_stages as ks
+from acnet_jax import kinetix_sweep as kw
+from envs.kinetix import KinetixEnv, stack_levels
+
+LEVELS = ("gears", "grasp_easy")
+
+
+@pytest.fixture(scope="module")
+def piped(tmp_path_factory):
+    run_dir, out = tmp_path_factory.mktemp("run"), tmp_path_factory.mktemp("out")
+    kp = kinetix.get_preset("tiny")
+    assert kp.levels == LEVELS
+    logs = {}
+    for name, stages in (("experts", ["experts"]), ("data", ["data", "policies"]), ("sweep", ["sweep"])):
+        logs[name] = []
+        logs[name + "_did"] = kinetix.run(kp, run_dir, out, stages, log=logs[name].append,
+                                          command=f"python -m acnet_jax.kinetix --stage {','.join(stages)}")
+    mtimes = {p.name: p.stat().st_mtime_ns for p in run_dir.iterdir()}
+    return {"kp": kp, "run": run_dir, "out": out, "logs": logs, "mtimes": mtimes}
+
+
+def _csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_stages_write_artifacts(piped):
+    run_dir, out, logs = piped["run"], piped["out"], piped["logs"]
+    assert logs["experts_did"] == {"experts": "trained"}
+    assert logs["data_did"] == {"experts": "resumed", "data": "collected", "policies": "trained"}
+    assert logs["sweep_did"]["sweep"] == "evaluated"
+    for name in ("experts.npz", "data.json", "base24.ckpt", "base.ckpt", "training_rtc.ckpt", "acnet.ckpt",
+                 "sweep.csv", "sweep_cells.jsonl", "sweep_meta.json"):
+        assert (run_dir / name).exists(), name
+    for name in ("experts.csv", "sweep.csv", "table.md", "success_vs_delay.png", "stages.json"):
+        assert (out / name).stat().st_size > 0, name
+    assert (run_dir / "experts.npz").stat().st_size < 16 * 2**20
+    # policies are stacked per level: one leading axis of len(levels)
+    params, _, norm, _ = checkpoint.load(run_dir / "base.ckpt")
+    assert all(x.shape[0] == len(LEVELS) for x in jax.tree.leaves(params))
+    assert norm["obs_min"].shape == (len(LEVELS), 679)
+    d = json.loads((run_dir / "data.json").read_text())["report"]
+    assert d["transitions_per_level"] == 2048 and len(d["episodes"]) == 2 and min(d["episodes"]) > 0
+
+
+def test_stages_json_rates(piped):
+    st = json.loads((piped["out"] / "stages.json").read_text())
+    assert set(st) == {"experts", "data", "policies", "sweep"}
+    for v in st.values():
+        assert v["device"].startswith("cpu") and v["wall_s"] > 0 and v["num_devices"] == jax.device_count()
+        assert v["command"].startswith("python -m acnet_jax.kinetix")
+    assert st["experts"]["env_steps"] == 2 * 24 * 1024 and st["experts"]["env_steps_per_s"] > 0
+    assert st["data"]["env_steps_per_s"] > 0
+    sw = st["sweep"]
+    assert sw["async_eval_env_steps_per_s"] > 0 and sw["env_only_env_steps_per_s"] > 0
+    assert set(sw["per_scheme"]) == {"sync", "naive", "rtc", "acnet"}
+
+
+def test_expert_beats_random_and_flags(piped):
+    rows = {r["level"]: r for r in _csv(piped["out"] / "experts.csv")}
+    assert list(rows) == list(LEVELS)
+    g = rows["gears"]
+    # measured: untrained policy ~0.13, the tiny expert ~0.5 (96 episodes each: SE <= 0.05)
+    assert float(g["best_solve"]) > float(g["random_solve"]) + 0.15
+    for r in rows.values():
+        assert (r["flag"] != "") == (float(r["best_solve"]) < 0.5)
+    assert rows["grasp_easy"]["flag"]  # not learnt at this budget: flagged, not dropped
+    assert "grasp_easy" in (piped["out"] / "table.md").read_text()
+
+
+def test_sweep_csv_schema(piped):
+    kp = piped["kp"]
+    rows = _csv(piped["out"] / "sweep.csv")
+    assert list(rows[0]) == sweep.COLUMNS
+    # one row per level x scheme x d at the headline e = max(1, d)
+    keys = {(r["task"], r["scheme"], int(r["d"]), int(r["e"])) for r in rows}
+    assert keys == {(lv, s, d, max(1, d)) for lv in LEVELS for s in kp.schemes for d in kp.delays}
+    assert len(rows) == len(keys)
+    for r in rows:
+        assert r["benchmark"] == "kinetix" and int(r["H"]) == 8 and int(r["episodes"]) == kp.eval_envs
+        assert 0.0 <= float(r["success"]) <= 1.0 and 0 < float(r["mean_length"]) <= kp.max_steps
+    by = {(r["task"], r["scheme"], int(r["d"])): r for r in rows}
+    for lv in LEVELS:  # sync waits for every chunk: it is naive's episode at d = 0, whatever d
+        assert by[(lv, "sync", 1)]["success"] == by[(lv, "naive", 0)]["success"]
+        assert by[(lv, "sync", 1)]["jerk"] == by[(lv, "naive", 0)]["jerk"]
+
+
+def test_table_layout(piped):
+    table = (piped["out"] / "table.md").read_text()
+    head = [ln for ln in table.splitlines() if ln.startswith("| Method")][0]
+    assert head.split("|")[2:5] == [" d=0 ", " d=1 ", " Avg (d>0) "]
+    naive = [ln for ln in table.splitlines() if ln.startswith("| Naive Async")][0]
+    assert "(0.89)" in naive and "(0.74)" in naive and "(0.61)" in naive  # the paper's numbers beside ours
+    acnet = [ln for ln in table.splitlines() if ln.startswith("| ACNet")][0]
+    assert "(~20)" in acnet
+
+
+def test_resume_skips_every_stage(piped, capsys):
+    run_dir, out = piped["run"], piped["out"]
+    kinetix.main(["--preset", "tiny", "--run-dir", str(run_dir), "--out", str(out), "--stage", "all"])
+    printed = capsys.readouterr().out
+    assert json.loads(printed.strip().splitlines()[-1]) == {k: "resumed" for k in ks.STAGES}
+    assert "[experts] update" not in printed and "compiling" not in printed and "epoch" not in printed
+    assert {p.name: p.stat().st_mtime_ns for p in run_dir.iterdir()} == piped["mtimes"]
+
+
+def test_sweep_resumes_cell_by_cell(piped, tmp_path):
+    """Finished (scheme, e) programs come back from sweep_cells.jsonl; nothing is recompiled or rerun."""
+    import shutil
+    run_dir = tmp_path / "run"
+    shutil.copytree(piped["run"], run_dir)
+    (run_dir / "sweep.csv").unlink()
+    (run_dir / "sweep_meta.json").unlink()
+    kp = kinetix.get_preset("tiny", ["env_bench_steps=0"])  # a knob that changes no result
+    logs = []
+    assert kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)["sweep"] == "evaluated"
+    assert any("resuming: 4 (scheme, e)" in ln for ln in logs) and not any("compiling" in ln for ln in logs)
+    assert _csv(tmp_path / "out" / "sweep.csv") == _csv(piped["out"] / "sweep.csv")
+
+
+def test_stale_artifact_is_an_error(piped, tmp_path):
+    kp = kinetix.get_preset("tiny", ["ppo_steps=2048"])
+    with pytest.raises(checkpoint.CheckpointError, match="ppo_steps"):
+        kinetix.run(kp, piped["run"], tmp_path, ["experts"], log=lambda *_: None)
+
+
+# ------------------------------------------------------------------------------------ cheap unit tests
+
+def test_chunk_targets_match_from_episodes():
+    """Auto-reset rows cut at episode ends as data.from_episodes cuts separate episodes."""
+    T, H = 7, 3
+    act = jnp.arange(T, dtype=jnp.float32)[:, None, None] + jnp.array([0.0, 100.0])[None, :, None]  # (T, E=2, 1)
+    done = jnp.zeros((T, 2), bool).at[2, 0].set(True).at[5, 0].set(True)  # env 0: episodes 0-2, 3-5, 6-
+    chunks, mask = ks._chunk_targets(act, done, H)
+    assert chunks.shape == (T, 2, H, 1) and mask.shape == (T, 2, H)
+    c, m = np.asarray(chunks[:, 0, :, 0]), np.asarray(mask[:, 0])
+    np.testing.assert_array_equal(c[1], [1, 2, 2])      # crosses the end at step 2: padded with the last action
+    np.testing.assert_array_equal(m[1], [1, 1, 0])
+    np.testing.assert_array_equal(c[2], [2, 2, 2])
+    np.testing.assert_array_equal(c[3], [3, 4, 5])      # the next episode starts clean
+    np.testing.assert_array_equal(c[6], [6, 6, 6])      # window end: masked, padded
+    np.testing.assert_array_equal(m[6], [1, 0, 0])
+    # the first episode of env 0 equals data.from_episodes on that episode alone
+    st = data.NormStats(jnp.zeros(1), jnp.ones(1), jnp.zeros(1), jnp.ones(1))
+    ds, _ = data.from_episodes(np.zeros((1, 3, 1)), np.asarray(act[:3, 0])[None], np.ones((1, 3), bool), H, stats=st)
+    np.testing.assert_allclose(np.asarray(data.unnormalize_act(st, ds.chunks))[..., 0], c[:3], atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(ds.mask), m[:3])
+    np.testing.assert_array_equal(np.asarray(mask[:, 1]).sum(1), [3, 3, 3, 3, 3, 2, 1])  # env 1: no end
+
+
+def test_with_level_under_vmap():
+    envs = [KinetixEnv(lv, max_steps=64) for lv in LEVELS]
+    stacked = stack_levels(envs)
+    obs = jax.jit(jax.vmap(lambda lv: envs[0].with_level(lv).reset(jax.random.key(0)).obs))(stacked)
+    for i, e in enumerate(envs):
+        np.testing.assert_allclose(obs[i], e.reset(jax.random.key(0)).obs, rtol=1e-6, atol=1e-6)
+    assert not np.allclose(obs[0], obs[1])
+    with pytest.raises(ValueError, match="max_steps"):
+        stack_levels([envs[0], KinetixEnv("gears", max_steps=32)])
+
+
+def test_preset_and_cli_parsing():
+    kp = kinetix.get_preset("full")
+    assert len(kp.levels) == 12 and kp.eval_envs == 2048 and kp.horizon == 8 and kp.flow_steps == 5
+    kp2 = kinetix.get_preset("tiny", ["ppo_steps=4096", "delays=0,2", "schemes=naive,acnet", "lr=0.001"])
+    assert kp2.ppo_steps == 4096 and kp2.delays == (0, 2) and kp2.schemes == ("naive", "acnet") and kp2.lr == 1e-3
+    assert kinetix.parse_stages("all") == list(ks.STAGES)
+    assert kinetix.parse_stages("sweep,data") == ["data", "sweep"]
+    with pytest.raises(ValueError, match="nope"):
+        kinetix.parse_stages("data,nope")
+    with pytest.raises(ValueError, match="bogus"):
+        kinetix.get_preset("tiny", ["bogus=1"])
+    with pytest.raises(ValueError, match="keep_experts"):
+        kinetix.get_preset("tiny", ["keep_experts=3"])
+    with pytest.raises(ValueError, match="d > e|d \\+ e"):
+        kinetix.get_preset("tiny", ["delays=0,5"])
+    with pytest.raises(ValueError, match="schemes"):
+        kinetix.get_preset("tiny", ["schemes=naive,magic"])
+    # stage configs nest: a later stage depends on every earlier knob; throughput knobs on none
+    assert set(kp.stage_config("experts")) < set(kp.stage_config("data")) < set(kp.stage_config("sweep"))
+    assert "env_bench_steps" not in kp.stage_config("sweep")
+
+
+def test_sweep_grid():
+    full = kw.sweep_grid(kinetix.get_preset("full"))
+    cells = {(d, e) for e, ds in full.items() for d in ds}
+    assert cells == {(d, e) for d in range(5) for e in range(max(1, d), 8 - d + 1)} and len(cells) == 24
+    head = kw.sweep_grid(kinetix.get_preset("full", ["grid=headline"]))
+    assert head == {1: [0, 1], 2: [2], 3: [3], 4: [4]}
+    assert kw.branches(kinetix.get_preset("full")) == ["naive", "rtc", "bid", "training_rtc", "acnet", "acnet_rtc"]
