@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 PRESET  ?= testbed
 RUN_DIR ?= runs/$(PRESET)
-SWEEP_ARGS ?=
+SWEEP_ARGS ?= --mcap
 
 .PHONY: install test train eval-sweep bench demo kinetix clean
 
@@ -33,6 +33,10 @@ eval-sweep: install
 ## Per-chunk latency, chunk rate, jerk and handoff per scheme -> experiments/results/bench/.
 bench: install
 	$(BIN)/python -m acnet_jax.bench --preset $(PRESET) --run-dir $(RUN_DIR)
+
+## Kinetix (paper Table I): experts, data, policies, sweep; resumable (STAGE=experts|data|policies|sweep).
+kinetix: install
+	$(BIN)/python -m acnet_jax.kinetix --preset $(or $(KINETIX_PRESET),full) --run-dir runs/kinetix --stage $(or $(STAGE),all) $(KINETIX_ARGS)
 
 ## The main job on the embedded default: train, then sweep.
 demo: train eval-sweep

@@ -14,6 +14,16 @@ itself is regenerated from experts.npz and the seed whenever a policy stage must
 training_rtc / acnet .ckpt (stacked per level), sweep_cells.jsonl (finished (scheme, e) programs: the
 sweep resumes cell by cell), sweep.csv + sweep_meta.json when the sweep is complete.
 Outputs (--out): experts.csv, sweep.csv, table.md, success_vs_delay.png, stages.json.
+
+Budgets from throughput (`--preset probe` measures every rate below into stages.json; L = 12 levels):
+  experts   T = L * ppo_seeds * ppo_steps / X_ppo                       (experts.env_steps_per_s)
+  data      T = L * demo_transitions / X_data                           (data.env_steps_per_s)
+  policies  T = demo_transitions / batch_size * (32 t_base + 8 t_rtc + 8 t_acnet), t_* = seconds per
+            vmapped step = policies.epoch_s[stage][-1] / steps_per_level_per_epoch[stage]
+  sweep     T = sum over cells of L * eval_envs * max_steps / X_eval(scheme, e)   (sweep.per_scheme; the
+            policy runs every e steps, so X_eval grows with e); cells per scheme: 24 (full grid) or 5
+            (headline), sync 8 or 4
+plus the compile times (compile_s), overlapped where the code can.
 """
 from __future__ import annotations
 
@@ -35,10 +45,11 @@ from acnet_jax import kinetix_sweep as kw
 from acnet_jax.kinetix_stages import STAGES, KinetixPreset
 
 PRESETS = {
-    # Issue defaults; the budgets to fit ~25 min on one H100 come from the probe's throughputs (see README).
+    # The issue's sizes; fit them to ~25 min on one H100 with the probe's throughputs (module docstring).
     "full": KinetixPreset(),
-    # Full shapes, minimal budgets: measures every stage's throughput and compile time on a new device.
-    "probe": KinetixPreset(ppo_steps=2 * 65_536, demo_transitions=512 * 256, base_epochs=1, extra_epochs=1,
+    # Full shapes, minimal budgets: every stage's throughput and compile time on a new device. Two epochs per
+    # policy stage, so the second is timed without its compile; one e (= 2) for the sweep.
+    "probe": KinetixPreset(ppo_steps=2 * 65_536, demo_transitions=512 * 256, base_epochs=2, extra_epochs=2,
                            delays=(2,), grid="headline"),
     # CPU smoke test (minutes on 2 cores): two levels, 64-step episodes, everything tiny.
     "tiny": KinetixPreset(levels=("gears", "grasp_easy"), max_steps=64, ppo_steps=32 * 32 * 24, ppo_seeds=1,

@@ -28,7 +28,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from acnet_jax import acnet as acnet_lib
-from acnet_jax import data, model, optim, pipeline, ppo, schedule, schemes, train
+from acnet_jax import checkpoint, data, model, optim, pipeline, ppo, schedule, schemes, train
 from acnet_jax.config import DelayDist, FlowConfig, TrainConfig
 from acnet_jax.presets import Preset
 from envs.kinetix import NUM_MOTORS, NUM_THRUSTERS, SHIPPED_LEVELS, SUBSTITUTE_LEVELS
@@ -363,7 +363,8 @@ def collect_data(kp: KinetixPreset, env, levels, experts: dict, key, log=print):
             jax.block_until_ready(buf)
             el = time.perf_counter() - t0
             rate = (c + 1) * per_call * Lp / el
-            log(f"[data] call {c + 1}/{calls}  {rate:,.0f} env-steps/s  ETA {(calls - c - 1) * per_call * Lp / rate:.0f}s")
+            eta = (calls - c - 1) * per_call * Lp / rate
+            log(f"[data] call {c + 1}/{calls}  {rate:,.0f} env-steps/s  ETA {eta:.0f}s")
     jax.block_until_ready(buf)
     t_run = time.perf_counter() - t0
     act = buf.chunks[:, :, 0]  # slot 0 is every step's own action
@@ -442,7 +443,7 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
     def stage(name, fn):
         path = pipeline._ckpt(run_dir, name)
         if path.exists():
-            params, _, norm, extra = pipeline.checkpoint.load(path, expected_config=rc)
+            params, _, norm, extra = checkpoint.load(path, expected_config=rc)
             log(f"[{name}] resumed from {path}")
             out[name], info[name] = params, extra
             cache.setdefault("stats", data.NormStats.from_dict(norm))
@@ -452,7 +453,7 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
         params, hist = fn(ds, stats)
         extra = {"history": hist, "seconds": time.perf_counter() - t,
                  "steps_per_level": (ds.obs.shape[1] // tc.batch_size)}
-        pipeline.checkpoint.save(path, jax.device_get(_head(params, L)), rc,
+        checkpoint.save(path, jax.device_get(_head(params, L)), rc,
                                  jax.device_get(_head(stats, L)).to_dict(), extra=extra)
         out[name], info[name] = params, extra
         return params
@@ -488,18 +489,18 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
         return {"params": params}, h
 
     def do_trtc(ds, stats):
-        params, _, h = _stacked_epochs("training_rtc", _vmapped_epoch(train.training_rtc_loss_fn(cfg, p.flow, tc), tc),
-                                       b24["params"],
-                                       jax.vmap(optim.init)(b24["params"]), fz(stats), ds, kr, tc.extra_epochs,
-                                       tc, L, log)
+        ep = _vmapped_epoch(train.training_rtc_loss_fn(cfg, p.flow, tc), tc)
+        params, _, h = _stacked_epochs("training_rtc", ep, b24["params"], jax.vmap(optim.init)(b24["params"]),
+                                       fz(stats), ds, kr, tc.extra_epochs, tc, L, log)
         return {"params": params}, h
 
     def do_acnet(ds, stats):
         frozen, head = acnet_lib.split(b24["params"])
         init = jax.vmap(lambda k, pool: acnet_lib.init(k, cfg, p.acnet, pool))
         tr = {"pool": head["pool"], "acnet": init(init_keys(jax.random.fold_in(ka, 0)), head["pool"])}
-        tr, _, h = _stacked_epochs("acnet", _vmapped_epoch(train.acnet_loss_fn(cfg, p.acnet, p.flow, tc), tc), tr,
-                                   jax.vmap(optim.init)(tr), fz(stats, frozen), ds, ka, tc.extra_epochs, tc, L, log)
+        ep = _vmapped_epoch(train.acnet_loss_fn(cfg, p.acnet, p.flow, tc), tc)
+        tr, _, h = _stacked_epochs("acnet", ep, tr, jax.vmap(optim.init)(tr), fz(stats, frozen), ds, ka,
+                                   tc.extra_epochs, tc, L, log)
         return {"trainable": tr}, h
 
     base = stacked(stage("base", do_base))["params"]

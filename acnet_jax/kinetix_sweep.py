@@ -135,7 +135,11 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
 
     timing = {"compile_s": 0.0, "run_s": 0.0, "env_steps": 0, "programs": len(todo), "per_scheme": {}}
     rows = [r for rs in done_cells.values() for r in rs]
-    n_runs = sum(1 if s == "sync" else len(grid[e]) for e, ss in todo.items() for s in ss)
+
+    def runs_of(s, e):  # sync: the robot waits for every chunk, so its episode is naive's at d = 0 whatever d
+        return [(idx[s], fidx[s], d) for d in ([0] if s == "sync" else grid[e])]
+
+    n_runs = sum(len({r for s in ss for r in runs_of(s, e)}) for e, ss in todo.items())
     t0, finished = time.perf_counter(), 0
     if todo:
         log(f"[sweep] compiling {len(todo)} programs (one per e, {len(bnames)} schemes each) with "
@@ -146,28 +150,31 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
             e = futs[fut]
             fn, t_c = fut.result()
             timing["compile_s"] += t_c
+            traces = {}  # (branch, first, d) -> Trace: sync reuses naive's d = 0 cell
             for s in todo[e]:
                 cell_rows = []
-                # sync: the robot waits for every chunk, so its episode is naive's at d = 0 whatever d is
-                run_ds = [0] if s == "sync" else grid[e]
-                for d in run_ds:
-                    t = time.perf_counter()
-                    tr = jax.device_get(fn(levels, run.stats, params[s], keys[d], i32(d), i32(idx[s]), i32(fidx[s])))
-                    el = time.perf_counter() - t
-                    steps = lp * kp.eval_envs * (-(-kp.max_steps // e)) * e
-                    timing["run_s"] += el
-                    timing["env_steps"] += steps
-                    ps = timing["per_scheme"].setdefault(s, {"run_s": 0.0, "env_steps": 0})
-                    ps["run_s"] += el
-                    ps["env_steps"] += steps
+                for run_key in runs_of(s, e):
+                    d = run_key[2]
+                    if run_key not in traces:
+                        t = time.perf_counter()
+                        traces[run_key] = jax.device_get(fn(levels, run.stats, params[s], keys[d], i32(d),
+                                                            i32(idx[s]), i32(fidx[s])))
+                        el = time.perf_counter() - t
+                        steps = lp * kp.eval_envs * (-(-kp.max_steps // e)) * e
+                        timing["run_s"] += el
+                        timing["env_steps"] += steps
+                        ps = timing["per_scheme"].setdefault(s, {"run_s": 0.0, "env_steps": 0})
+                        ps["run_s"] += el
+                        ps["env_steps"] += steps
+                        finished += 1
+                        el_all = time.perf_counter() - t0
+                        log(f"[sweep] {s:>12} e={e} d={d}  success {np.mean(traces[run_key].success[:L]):.3f} "
+                            f"(mean of {L} levels)  {steps / el:,.0f} env-steps/s  ({finished}/{n_runs}, "
+                            f"{el_all:.0f}s, ETA {el_all / finished * (n_runs - finished):.0f}s)")
+                    tr = traces[run_key]
                     cell = [sweep.cell_row(run.preset, names[i], s, d, e, jax.tree.map(lambda x: x[i], tr))
                             for i in range(L)]
-                    cell_rows += cell if s != "sync" else [dict(r, d=int(dd)) for dd in grid[e] for r in cell]
-                    finished += 1
-                    el_all = time.perf_counter() - t0
-                    log(f"[sweep] {s:>12} e={e} d={d}  success {np.mean([r['success'] for r in cell]):.3f} "
-                        f"(mean of {L} levels)  {steps / el:,.0f} env-steps/s  ({finished}/{n_runs}, "
-                        f"{el_all:.0f}s, ETA {el_all / finished * (n_runs - finished):.0f}s)")
+                    cell_rows += [dict(r, d=int(dd)) for dd in grid[e] for r in cell] if s == "sync" else cell
                 rows += cell_rows
                 if on_cell is not None:
                     on_cell(s, e, cell_rows)

@@ -94,7 +94,8 @@ def run_sweep(p, env, run, out_dir, seed=0, mcap=False, mcap_episodes=3, log=pri
     (out / "table.md").write_text(table)
     plots.success_vs_delay(rows, out / "success_vs_delay.png",
                            f"{p.benchmark}: success vs delay (H={H}, e={e}, {p.eval_envs} episodes/cell)")
-    d_plot = max(p.delays)
+    # Jerk traces at a delay that leaves part of each cycle undelayed (the paper: d = 10 of e = 25).
+    d_plot = max([d for d in p.delays if 0 < d <= e // 2] or [max(p.delays)])
     traces = {s: kept[(s, d_plot)] for s in ("naive", "rtc", "acnet") if s in p.schemes}
     plots.jerk_traces({s: (t.jerk[0], t.valid[0]) for s, t in traces.items()}, e, d_plot,
                       out / "jerk_trace.png", f"{p.benchmark}: jerk, H={H}, e={e}, d={d_plot} (episode 0)")

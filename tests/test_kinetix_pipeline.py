@@ -2,7 +2,7 @@
 
 One module fixture runs every stage once, stage by stage as on the GPU (experts; data + policies; sweep),
 then the whole CLI again, which must resume everything. Kinetix compiles slowly on 2 cores (~20-35 s per
-program with the physics in it; the pipeline has six), so the run takes about 5 minutes; the other tests
+program with the physics in it; the pipeline has six), so the run takes 5-6 minutes; the other tests
 are cheap and reuse its artifacts.
 
 gears is the cheap honest PPO check: a uniform-ish random policy solves it sometimes (~0.13 measured), and
