@@ -251,7 +251,8 @@ def expert_law(env: TestbedEnv, ee: jax.Array, target: jax.Array, target_vel: ja
     goal_vel = jnp.where(detour, 0.0, target_vel)
     v = env.expert_gain * (goal - ee) / env.dt + goal_vel
     a = v / env.max_ee_speed
-    return a / jnp.maximum(1.0, jnp.max(jnp.abs(a)))
+    # Clip too: newer XLA turns the division into a reciprocal multiply, which can land one ulp above 1.
+    return jnp.clip(a / jnp.maximum(1.0, jnp.max(jnp.abs(a))), -1.0, 1.0)
 
 
 def expert_from_obs(env: TestbedEnv, obs: jax.Array, side: jax.Array) -> jax.Array:
