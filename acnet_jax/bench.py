@@ -10,6 +10,7 @@ Writes experiments/results/bench/<platform>.json and a jerk plot.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import pathlib
@@ -20,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from acnet_jax import data, deploy, losses, pipeline, plots, presets, schemes, train
+from acnet_jax import data, deploy, optim, pipeline, plots, presets, schemes, train
 
 
 def _timeit(fn, *args, warmup: int = 3, reps: int = 30) -> dict:
@@ -60,22 +61,20 @@ def train_steps(run, ds, ks=(1, 4, 16), reps: int = 10) -> dict:
         @jax.jit
         def step(tr, opt, frozen, batch, key):
             (_, m), g = jax.value_and_grad(loss_fn, has_aux=True)(tr, frozen, batch, key)
-            from acnet_jax import optim
             return optim.update(ocfg, g, opt, tr)[:2]
         return step
 
-    from acnet_jax import optim
     base = run.base
     out["stage1"] = _timeit(step_fn(train.base_loss_fn(cfg, p.flow)), base, optim.init(base), {}, batch,
                             jax.random.key(0), reps=reps)
     trainable = {"pool": run.acnet_trainable["pool"], "acnet": run.acnet_trainable["acnet"]}
     for k in ks:
-        tc = presets.dataclasses.replace(p.train, num_delays=k)
+        tc = dataclasses.replace(p.train, num_delays=k)
         cached = step_fn(train.acnet_loss_fn(cfg, p.acnet, p.flow, tc))
         out[f"stage2_K{k}_cached"] = _timeit(cached, trainable, optim.init(trainable), run.acnet_frozen, batch,
                                              jax.random.key(0), reps=reps)
         # No cache: each of the K delays sees its own copy of the sample, so the backbone runs B*K times.
-        tc1 = presets.dataclasses.replace(p.train, num_delays=1)
+        tc1 = dataclasses.replace(p.train, num_delays=1)
         rep = jax.tree.map(lambda x: jnp.repeat(x, k, axis=0), batch)
         nocache = step_fn(train.acnet_loss_fn(cfg, p.acnet, p.flow, tc1))
         out[f"stage2_K{k}_nocache"] = _timeit(nocache, trainable, optim.init(trainable), run.acnet_frozen, rep,

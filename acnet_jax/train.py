@@ -7,7 +7,6 @@ RTC (the full model, delay-conditioned) and ACNet (backbone + expert frozen; ada
 """
 from __future__ import annotations
 
-import dataclasses
 import functools
 import time
 from typing import Callable
@@ -123,29 +122,6 @@ def stage_acnet(ds, base: dict, cfg, acfg: ACNetConfig, fcfg, tcfg: TrainConfig,
     trainable, _, hist = run_epochs("acnet", ep, trainable, optim.init(trainable), frozen, ds, krun,
                                     tcfg.extra_epochs, tcfg.batch_size, log)
     return frozen, trainable, hist
-
-
-@dataclasses.dataclass
-class Policies:
-    """The trained variants, all sharing one architecture."""
-    base24: dict
-    base: dict              # base24 + extra epochs: policy of naive / RTC / BID / sync
-    training_rtc: dict
-    acnet_frozen: dict      # {"backbone", "expert"} of base24
-    acnet_trainable: dict   # {"pool", "acnet"}
-    history: dict
-
-
-def train_policies(ds, cfg: ModelConfig, acfg: ACNetConfig, fcfg: FlowConfig, tcfg: TrainConfig, key,
-                   log=print) -> Policies:
-    """All stages in memory, with equal exposure: base (base_epochs) then three extra_epochs variants."""
-    k1, k2, k3, k4 = jax.random.split(key, 4)
-    base24, opt, h1 = stage_base(ds, cfg, fcfg, tcfg, k1, tcfg.base_epochs, log=log)
-    base, _, h2 = stage_base(ds, cfg, fcfg, tcfg, k2, tcfg.extra_epochs, base24, opt, log, name="base+")
-    trtc, h3 = stage_training_rtc(ds, base24, cfg, fcfg, tcfg, k3, log)
-    frozen, trainable, h4 = stage_acnet(ds, base24, cfg, acfg, fcfg, tcfg, k4, log)
-    return Policies(base24, base, trtc, frozen, trainable,
-                    {"base": h1, "base+": h2, "training_rtc": h3, "acnet": h4})
 
 
 def main(argv=None) -> None:
