@@ -85,6 +85,11 @@ def residuals(acnet: dict, cfg: ModelConfig, acfg: ACNetConfig, delay_action: ja
     return jnp.zeros((cfg.depth, cfg.width), z.dtype).at[idx].set(z)
 
 
+def first_block(cfg: ModelConfig, acfg: ACNetConfig) -> int:
+    """The first injected block: model.velocity's `first_residual` (the blocks before it need no backward)."""
+    return acfg.inject_blocks(cfg.depth)[0]
+
+
 def split(params: dict) -> tuple[dict, dict]:
     """Policy params -> (frozen {"backbone","expert"}, trainable-head {"pool"})."""
     return ({"backbone": params["backbone"], "expert": params["expert"]}, {"pool": params["pool"]})

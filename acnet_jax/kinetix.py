@@ -45,8 +45,13 @@ from acnet_jax import kinetix_sweep as kw
 from acnet_jax.kinetix_stages import STAGES, KinetixPreset
 
 PRESETS = {
-    # The issue's sizes; fit them to ~25 min on one H100 with the probe's throughputs (module docstring).
+    # The one-session default (~25 min on one H100), sized from the probe's throughputs (module docstring).
     "full": KinetixPreset(),
+    # The reference protocol's sizes (REFERENCE §5): 8 seeds x 65.5M PPO steps per level, 256 envs x 256 steps,
+    # ~1M transitions per level, 2048 episodes per cell for every scheme, no sweep budget. Hours on one H100.
+    "reference": KinetixPreset(ppo_steps=1000 * 65_536, ppo_seeds=8, ppo_envs=256, ppo_rollout=256,
+                               expert_eval_envs=1024, keep_experts=4, demo_transitions=1_048_576, eval_envs=2048,
+                               bid_eval_envs=2048, sweep_budget_s=0.0),
     # Full shapes, minimal budgets: every stage's throughput and compile time on a new device. Two epochs per
     # policy stage, so the second is timed without its compile; one e (= 2) for the sweep.
     "probe": KinetixPreset(ppo_steps=2 * 65_536, demo_transitions=512 * 256, base_epochs=2, extra_epochs=2,
@@ -56,7 +61,8 @@ PRESETS = {
                           ppo_envs=32, ppo_rollout=32, ppo_hidden=64, ppo_minibatches=4, expert_eval_envs=96,
                           keep_experts=1, demo_transitions=2048, demo_envs=16, width=32, depth=2, heads=2,
                           latent_tokens=2, backbone_hidden=64, batch_size=128, base_epochs=2, extra_epochs=1,
-                          num_delays=2, warmup_steps=5, eval_envs=16, delays=(0, 1), grid="headline",
+                          num_delays=2, warmup_steps=5, eval_envs=16, bid_eval_envs=16, sweep_budget_s=0.0,
+                          delays=(0, 1), grid="headline",
                           schemes=("sync", "naive", "rtc", "acnet"), env_bench_steps=16, compile_workers=2),
 }
 
@@ -108,16 +114,25 @@ def _read_sweep_csv(path) -> list[dict]:
                 for r in csv.DictReader(f)]
 
 
-def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | None) -> str:
-    """Paper Table I layout: level-mean success per d at e = max(1, d), avg over d > 0, trained share."""
-    delays = sorted({r["d"] for r in rows})
+def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | None, missing=()) -> str:
+    """Paper Table I layout: level-mean success per d at e = max(1, d), avg over d > 0, trained share.
+
+    missing: (scheme, e, d) cells not evaluated (a sweep cut by its time budget); they show as "–".
+    """
+    delays = sorted(kp.delays)
     head = kw.level_mean_rows(rows, lambda d: max(1, d))
     names = ks.level_names(kp)
     out = [f"# Kinetix: success at the first episode end, mean of {len(names)} levels",
            "", f"H = {kp.horizon}, {kp.flow_steps} Euler steps, e = max(1, d), {kp.eval_envs} episodes per level "
-           f"per cell. Each cell: ours (paper Table I). Params: share trained after the base policy.", "",
-           "| Method | " + " | ".join(f"d={d}" for d in delays) + " | Avg (d>0) | Params (%) |",
-           "|" + "---|" * (len(delays) + 3)]
+           f"per cell (BID {kp.bid_eval_envs}). Each cell: ours (paper Table I). Params: share trained after the "
+           f"base policy.", ""]
+    if missing:
+        head_missing = [c for c in missing if c[1] == max(1, c[2]) and c[0] != "sync"]
+        out += [f"**Incomplete sweep**: {len(missing)} cells not evaluated (time budget), {len(head_missing)} of "
+                f"them in this table: " + (", ".join(f"{s} d={d}" for s, e, d in head_missing) or "none") + ". "
+                f"An average over d > 0 with a missing d is marked *.", ""]
+    out += ["| Method | " + " | ".join(f"d={d}" for d in delays) + " | Avg (d>0) | Params (%) |",
+            "|" + "---|" * (len(delays) + 3)]
     schemes = [s for s in kp.schemes if any(r["scheme"] == s for r in head)]
     for s in schemes:
         by_d = {r["d"]: r["success"] for r in head if r["scheme"] == s}
@@ -126,6 +141,8 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | Non
         cells = [cell(by_d[d], d if d <= 4 else None) if d in by_d else "–" for d in delays]
         pos = [by_d[d] for d in delays if d > 0 and d in by_d]
         avg = cell(float(np.mean(pos)), 5) if pos else "–"
+        if pos and len(pos) < sum(d > 0 for d in delays):
+            avg += "*"
         p_pct = f"{pct.get(s, 0):.1f}" + (f" (~{PAPER_ACNET_PCT})" if s == "acnet" else "")
         out.append(f"| {plots.LABEL.get(s, s)} | " + " | ".join(cells) + f" | {avg} | {p_pct} |")
     if experts:
@@ -157,9 +174,15 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | Non
     return "\n".join(out).rstrip() + "\n"
 
 
-def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, experts: dict | None, out: pathlib.Path) -> None:
+def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, experts: dict | None, out: pathlib.Path,
+                        missing=(), plot: bool = True) -> None:
+    order = {s: i for i, s in enumerate(kp.schemes)}
+    names = ks.level_names(kp)
+    rows = sorted(rows, key=lambda r: (order[r["scheme"]], r["d"], r["e"], names.index(r["task"])))
     sweep.write_csv(rows, out / "sweep.csv")
-    (out / "table.md").write_text(table_md(kp, rows, pct, experts))
+    (out / "table.md").write_text(table_md(kp, rows, pct, experts, missing))
+    if not plot:
+        return
     head = kw.level_mean_rows(rows, lambda d: max(1, d))
     plots.success_vs_delay(head, out / "success_vs_delay.png",
                            f"Kinetix ({len(kp.levels)} levels): success vs delay, H={kp.horizon}, e=max(1,d)")
@@ -295,40 +318,52 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
         pct = {s: sweep.trainable_pct(s, run_obj) for s in kp.schemes}
         if csv_path.exists():
             _check_json_config(meta_path, cfg)
-            rows = _read_sweep_csv(csv_path)
+            rows, missing = _read_sweep_csv(csv_path), []
             did["sweep"] = "resumed"
         else:
             done = {}
             if cells_path.exists():
                 for line in cells_path.read_text().splitlines():
                     c = json.loads(line)
-                    if c["config"] == json.loads(json.dumps(cfg)):
-                        done[(c["scheme"], c["e"])] = c["rows"]
+                    if c["config"] == json.loads(json.dumps(cfg)) and "d" in c:
+                        done[(c["scheme"], c["e"], c["d"])] = c["rows"]
             if done:
-                log(f"[sweep] resuming: {len(done)} (scheme, e) programs already done")
+                log(f"[sweep] resuming: {len(done)} cells already done")
+            ex_report = experts()[1] if exp_path.exists() else None
 
-            def on_cell(s, e, rows):
+            def on_cell(s, e, d, cell_rows):
                 with open(cells_path, "a") as f:
-                    f.write(json.dumps({"config": cfg, "scheme": s, "e": e, "rows": rows}) + "\n")
+                    f.write(json.dumps({"config": cfg, "scheme": s, "e": e, "d": d, "rows": cell_rows}) + "\n")
+                done[(s, e, d)] = cell_rows
+                # csv and table follow every cell: a run stopped at any point leaves what it finished (the
+                # plot, ~1 s each, only at the end)
+                write_sweep_outputs(kp, [r for rs in done.values() for r in rs], pct, ex_report, out,
+                                    missing=[c for c in kw.work_items(kp) if c not in done], plot=False)
 
             t = time.perf_counter()
+            n_before = len(done)
             with concurrent.futures.ThreadPoolExecutor(1) as pool:
                 # env-only program compiles beside the sweep's; timed after it, on an idle device
                 prog = pool.submit(kw.compile_env_only, env, levels, kp.eval_envs, kp.env_bench_steps,
                                    k_sweep) if kp.env_bench_steps else None
-                rows, timing = kw.run_sweep(kp, env, levels, run_obj, k_sweep, done, on_cell, log)
+                rows, timing = kw.run_sweep(kp, env, levels, run_obj, k_sweep, dict(done), on_cell, log)
                 bench = kw.env_only_rate(prog.result()) if prog else None
             if bench:
                 log(f"[sweep] env-only stepping: {bench['env_steps_per_s']:,.0f} env-steps/s "
                     f"({bench['envs']} envs, compiled in {bench['compile_s']:.1f}s)")
-            sweep.write_csv(rows, csv_path)
-            meta_path.write_text(json.dumps({"config": cfg, "timing": timing, "pct": pct}, indent=2))
+            missing = [tuple(c) for c in timing["missing"]]
+            complete = not missing
+            if complete:
+                sweep.write_csv(rows, csv_path)
+            meta_path.write_text(json.dumps({"config": cfg, "complete": complete, "timing": timing, "pct": pct},
+                                            indent=2))
             book.record("sweep", time.perf_counter() - t, compile_s=timing["compile_s"], run_s=timing["run_s"],
                         env_steps=timing["env_steps"], async_eval_env_steps_per_s=timing["env_steps_per_s"],
                         env_only_env_steps_per_s=bench and bench["env_steps_per_s"], env_only=bench,
-                        per_scheme=timing["per_scheme"], cells_resumed=len(done))
-            did["sweep"] = "evaluated"
-        write_sweep_outputs(kp, rows, pct, experts()[1] if exp_path.exists() else None, out)
+                        per_scheme=timing["per_scheme"], cells_resumed=n_before,
+                        cells_missing=len(timing["missing"]), budget_s=kp.sweep_budget_s)
+            did["sweep"] = "evaluated" if complete else f"partial ({len(timing['missing'])} cells left)"
+        write_sweep_outputs(kp, rows, pct, experts()[1] if exp_path.exists() else None, out, missing)
         log(f"[sweep] wrote {out / 'sweep.csv'}, {out / 'table.md'}")
         log((out / "table.md").read_text())
     return did

@@ -52,20 +52,22 @@ class KinetixPreset:
     max_steps: int = _knob(256, "experts")
     action_noise: float = _knob(0.1, "experts")
     seed: int = _knob(0, "experts")
-    # experts: PPO with the RTC settings; ppo_steps = env steps per seed per level
-    ppo_steps: int = _knob(256 * 65_536, "experts")  # 16.8M: 256 updates of 256 envs x 256 steps
+    # Defaults: fitted to ~25 min on one H100 from the probe's throughputs (acnet_jax.kinetix docstring);
+    # PRESETS["reference"] has the reference protocol's sizes (REFERENCE §5), hours of GPU time.
+    # experts: PPO with the RTC settings except the rollout shape; ppo_steps = env steps per seed per level
+    ppo_steps: int = _knob(80 * 32_768, "experts")  # 2.6M: 80 updates of 512 envs x 64 steps
     ppo_seeds: int = _knob(2, "experts")
-    ppo_envs: int = _knob(256, "experts")
-    ppo_rollout: int = _knob(256, "experts")
+    ppo_envs: int = _knob(512, "experts")
+    ppo_rollout: int = _knob(64, "experts")     # reference: 256 envs x 256 steps (4x fewer updates per step)
     ppo_hidden: int = _knob(256, "experts")
     ppo_minibatches: int = _knob(8, "experts")
     ppo_epochs: int = _knob(4, "experts")
-    expert_eval_envs: int = _knob(1024, "experts")
+    expert_eval_envs: int = _knob(512, "experts")
     keep_experts: int = _knob(2, "experts")      # mixture size: best seeds with solve rate >= good_solve
     good_solve: float = _knob(0.65, "experts")
     flag_solve: float = _knob(0.5, "experts")    # a level whose best expert is below this is flagged
     # data: transitions per level (rounded up to whole collection calls of demo_envs x max_steps)
-    demo_transitions: int = _knob(1_000_000, "data")
+    demo_transitions: int = _knob(131_072, "data")  # reference ~1M; policy training time scales with it
     demo_envs: int = _knob(512, "data")          # envs per level per collection call
     # policies (H = 8, 5 Euler steps; ~2.2M parameters at width 128, depth 8)
     horizon: int = _knob(8, "policies")
@@ -82,10 +84,12 @@ class KinetixPreset:
     lr: float = _knob(3e-4, "policies")
     warmup_steps: int = _knob(100, "policies")
     # sweep
-    eval_envs: int = _knob(2048, "sweep")          # episodes per level per cell
+    eval_envs: int = _knob(512, "sweep")           # episodes per level per cell (reference 2048)
+    bid_eval_envs: int = _knob(128, "sweep")       # BID's (16 candidate chunks per chunk: 16x the policy cost)
     delays: tuple[int, ...] = _knob((0, 1, 2, 3, 4), "sweep")
     grid: str = _knob("full", "sweep")            # full: e in [max(1,d), H-d]; headline: e = max(1,d) only
     schemes: tuple[str, ...] = _knob(SCHEMES, "sweep")
+    sweep_budget_s: float = _knob(480.0, None)    # no new sweep cell starts after this (0 = none); resumable
     env_bench_steps: int = _knob(256, None)       # env-only stepping for the throughput figure (0 = skip)
     compile_workers: int = _knob(8, None)         # sweep programs (one per e) compiled in parallel
 
@@ -99,6 +103,8 @@ class KinetixPreset:
             if f.type == "int" and (isinstance(v, bool) or not isinstance(v, int) or v < (0 if f.name in (
                     "seed", "env_bench_steps", "warmup_steps") else 1)):
                 raise ValueError(f"KinetixPreset.{f.name} must be a positive int, got {v!r}")
+        if not self.sweep_budget_s >= 0:
+            raise ValueError(f"KinetixPreset.sweep_budget_s must be >= 0, got {self.sweep_budget_s!r}")
         if self.keep_experts > self.ppo_seeds:
             raise ValueError(f"KinetixPreset.keep_experts={self.keep_experts} exceeds ppo_seeds={self.ppo_seeds}")
         if self.grid not in ("full", "headline"):
@@ -148,9 +154,14 @@ def padded(n: int) -> int:
     return -(-n // k) * k
 
 
+def level_sharding() -> NamedSharding:
+    """The leading (level or run) axis split over a 1-D mesh of all devices."""
+    return NamedSharding(Mesh(np.array(jax.devices()), ("levels",)), PartitionSpec("levels"))
+
+
 def shard_leading(tree, n_pad: int):
     """Pad every leaf's leading axis to n_pad (repeating entry 0) and shard it over all devices."""
-    sh = NamedSharding(Mesh(np.array(jax.devices()), ("levels",)), PartitionSpec("levels"))
+    sh = level_sharding()
 
     def put(x):
         n = x.shape[0]
@@ -391,7 +402,9 @@ def _normalized(loss_fn):
 
 def _vmapped_epoch(loss_fn, tcfg: TrainConfig):
     """train.make_epoch vmapped over the level axis: one compile serves every level."""
-    return jax.jit(jax.vmap(train.make_epoch(_normalized(loss_fn), train.optim_config(tcfg), tcfg.batch_size)))
+    # Outputs keep the inputs' level sharding: otherwise XLA may return them replicated and epoch 2 recompiles.
+    return jax.jit(jax.vmap(train.make_epoch(_normalized(loss_fn), train.optim_config(tcfg), tcfg.batch_size)),
+                   out_shardings=level_sharding())
 
 
 def _stacked_epochs(name, ep, trainable, opt, frozen, ds, key, epochs, tcfg: TrainConfig, n_levels, log):
@@ -413,6 +426,10 @@ def _stacked_epochs(name, ep, trainable, opt, frozen, ds, key, epochs, tcfg: Tra
 
 
 POLICY_STAGES = ("base24", "base", "training_rtc", "acnet")
+
+
+def _opt_init(trainable):
+    return jax.jit(jax.vmap(optim.init), out_shardings=level_sharding())(trainable)
 
 
 def policy_run_config(kp: KinetixPreset, env) -> dict:
@@ -472,9 +489,10 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
         return base_epoch[0]
 
     def do_base24(ds, stats):
-        params = jax.jit(jax.vmap(lambda k: model.init(k, cfg)))(init_keys(jax.random.fold_in(k24, 0)))
+        params = jax.jit(jax.vmap(lambda k: model.init(k, cfg)), out_shardings=level_sharding())(
+            init_keys(jax.random.fold_in(k24, 0)))
         params, opt, h = _stacked_epochs("base", base_ep(), params,
-                                         jax.vmap(optim.init)(params), fz(stats), ds, k24, tc.base_epochs, tc, L, log)
+                                         _opt_init(params), fz(stats), ds, k24, tc.base_epochs, tc, L, log)
         return {"params": params, "opt": pipeline._opt_to_dict(opt)}, h
 
     def stacked(tree):  # a loaded checkpoint holds the L real levels: pad and shard like the data
@@ -490,16 +508,17 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
 
     def do_trtc(ds, stats):
         ep = _vmapped_epoch(train.training_rtc_loss_fn(cfg, p.flow, tc), tc)
-        params, _, h = _stacked_epochs("training_rtc", ep, b24["params"], jax.vmap(optim.init)(b24["params"]),
+        params, _, h = _stacked_epochs("training_rtc", ep, b24["params"], _opt_init(b24["params"]),
                                        fz(stats), ds, kr, tc.extra_epochs, tc, L, log)
         return {"params": params}, h
 
     def do_acnet(ds, stats):
         frozen, head = acnet_lib.split(b24["params"])
         init = jax.vmap(lambda k, pool: acnet_lib.init(k, cfg, p.acnet, pool))
-        tr = {"pool": head["pool"], "acnet": init(init_keys(jax.random.fold_in(ka, 0)), head["pool"])}
+        tr = {"pool": head["pool"], "acnet": jax.jit(init, out_shardings=level_sharding())(
+            init_keys(jax.random.fold_in(ka, 0)), head["pool"])}
         ep = _vmapped_epoch(train.acnet_loss_fn(cfg, p.acnet, p.flow, tc), tc)
-        tr, _, h = _stacked_epochs("acnet", ep, tr, jax.vmap(optim.init)(tr), fz(stats, frozen), ds, ka,
+        tr, _, h = _stacked_epochs("acnet", ep, tr, _opt_init(tr), fz(stats, frozen), ds, ka,
                                    tc.extra_epochs, tc, L, log)
         return {"trainable": tr}, h
 

@@ -104,82 +104,121 @@ def env_only_rate(prog: dict) -> dict:
             "compile_s": prog["compile_s"], "envs": prog["envs"]}
 
 
+# Run order inside a phase: cheap schemes first, so a time budget cuts the expensive ones (BID samples 16 chunks).
+COST_RANK = {"sync": 0, "naive": 1, "training_rtc": 2, "acnet": 3, "rtc": 4, "rtc_hard": 5, "acnet_rtc": 6, "bid": 7}
+
+
+def episodes(kp: KinetixPreset, scheme: str) -> int:
+    """Episodes per level for a scheme's cells: BID's 16 candidates per chunk make it the costly one."""
+    return kp.bid_eval_envs if scheme == "bid" else kp.eval_envs
+
+
+def work_items(kp: KinetixPreset) -> list[tuple[str, int, int]]:
+    """(scheme, e, d) cells in run order: the headline (e = max(1, d)) of every scheme, then the rest of the grid.
+
+    Sync is one item per e at d = 0 (its episode does not depend on d); its rows repeat over the grid's d.
+    """
+    grid = sweep_grid(kp)
+    order = sorted(kp.schemes, key=lambda s: (COST_RANK.get(s, 99), kp.schemes.index(s)))
+    cells = [(s, e, d) for s in order for e, ds in grid.items() for d in ([0] if s == "sync" else ds)]
+    head_e = {max(1, d) for d in kp.delays}
+    headline = [c for c in cells if (c[1] in head_e if c[0] == "sync" else c[1] == max(1, c[2]))]
+    return headline + [c for c in cells if c not in headline]
+
+
 def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells: dict | None = None,
               on_cell=None, log=print) -> tuple[list[dict], dict]:
     """Every (scheme, e, d) cell on all levels (`levels` padded and sharded). Returns (rows, timing).
 
-    done_cells: {(scheme, e): rows} already computed (resume); on_cell(scheme, e, rows) is called after each
-    finished (scheme, e) so the caller can persist it. Random numbers are shared per d across schemes and e
-    (paired comparison); levels get distinct streams.
+    done_cells: {(scheme, e, d): rows} already computed (resume); on_cell(scheme, e, d, rows) is called after
+    each finished cell so the caller can persist it. With kp.sweep_budget_s > 0 no new cell starts once that
+    many seconds have passed: timing["missing"] lists the cells left (a later call resumes them). Random
+    numbers are shared per d across schemes and e (paired comparison; BID's fewer episodes are the first of
+    them); levels get distinct streams.
     """
     L, names = len(kp.levels), level_names(kp)
     lp = padded(L)
     grid = sweep_grid(kp)
     done_cells = dict(done_cells or {})
-    todo = {e: [s for s in kp.schemes if (s, e) not in done_cells] for e in grid}
-    todo = {e: ss for e, ss in todo.items() if ss}
-    keys = {d: shard_leading(jax.random.split(jax.random.fold_in(key, d), L * kp.eval_envs).reshape(L, -1), lp)
+    todo = [c for c in work_items(kp) if c not in done_cells]
+    n_max = max(episodes(kp, s) for s in kp.schemes)
+    keys = {d: shard_leading(jax.random.split(jax.random.fold_in(key, d), L * n_max).reshape(L, -1), lp)
             for d in set(kp.delays) | {0}}
-    bnames = branches(kp)
     branch = {s: "naive" if s == "sync" else s for s in kp.schemes}
-    idx = {s: bnames.index(b) for s, b in branch.items()}
-    fidx = {s: bnames.index(schemes.FIRST_CHUNK.get(b, b)) for s, b in branch.items()}
+    # One program per (e, episode count); it holds the branches of the schemes run at that count.
+    group = {}
+    for s in kp.schemes:
+        group.setdefault(episodes(kp, s), []).append(s)
+    bnames = {n: list(dict.fromkeys([branch[s] for s in ss] + [schemes.FIRST_CHUNK.get(branch[s], branch[s])
+                                                              for s in ss])) for n, ss in group.items()}
     params = {s: _scheme_params(run, s) for s in kp.schemes}
     i32 = jnp.int32
 
-    def compile_e(e):
+    def compile_prog(e, n):
         t = time.perf_counter()
-        fn = jax.jit(_cell_fn(run, env, bnames, e)).lower(levels, run.stats, params[kp.schemes[0]], keys[0],
-                                                         i32(0), i32(0), i32(0)).compile()
+        fn = jax.jit(_cell_fn(run, env, bnames[n], e)).lower(
+            levels, run.stats, params[group[n][0]], keys[0][:, :n], i32(0), i32(0), i32(0)).compile()
         return fn, time.perf_counter() - t
 
-    timing = {"compile_s": 0.0, "run_s": 0.0, "env_steps": 0, "programs": len(todo), "per_scheme": {}}
+    timing = {"compile_s": 0.0, "run_s": 0.0, "env_steps": 0, "per_scheme": {}, "cells_done_before": len(done_cells)}
     rows = [r for rs in done_cells.values() for r in rs]
-
-    def runs_of(s, e):  # sync: the robot waits for every chunk, so its episode is naive's at d = 0 whatever d
-        return [(idx[s], fidx[s], d) for d in ([0] if s == "sync" else grid[e])]
-
-    n_runs = sum(len({r for s in ss for r in runs_of(s, e)}) for e, ss in todo.items())
-    t0, finished = time.perf_counter(), 0
+    progs = list(dict.fromkeys((e, episodes(kp, s)) for s, e, _ in todo))
+    timing["programs"] = len(progs)
+    t0 = time.perf_counter()
     if todo:
-        log(f"[sweep] compiling {len(todo)} programs (one per e, {len(bnames)} schemes each) with "
-            f"{kp.compile_workers} threads; {n_runs} cells of {L} levels x {kp.eval_envs} episodes")
-    with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, kp.compile_workers)) as pool:
-        futs = {pool.submit(compile_e, e): e for e in todo}
-        for fut in concurrent.futures.as_completed(futs):
-            e = futs[fut]
-            fn, t_c = fut.result()
-            timing["compile_s"] += t_c
-            traces = {}  # (branch, first, d) -> Trace: sync reuses naive's d = 0 cell
-            for s in todo[e]:
-                cell_rows = []
-                for run_key in runs_of(s, e):
-                    d = run_key[2]
-                    if run_key not in traces:
-                        t = time.perf_counter()
-                        traces[run_key] = jax.device_get(fn(levels, run.stats, params[s], keys[d], i32(d),
-                                                            i32(idx[s]), i32(fidx[s])))
-                        el = time.perf_counter() - t
-                        steps = lp * kp.eval_envs * (-(-kp.max_steps // e)) * e
-                        timing["run_s"] += el
-                        timing["env_steps"] += steps
-                        ps = timing["per_scheme"].setdefault(s, {"run_s": 0.0, "env_steps": 0})
-                        ps["run_s"] += el
-                        ps["env_steps"] += steps
-                        finished += 1
-                        el_all = time.perf_counter() - t0
-                        log(f"[sweep] {s:>12} e={e} d={d}  success {np.mean(traces[run_key].success[:L]):.3f} "
-                            f"(mean of {L} levels)  {steps / el:,.0f} env-steps/s  ({finished}/{n_runs}, "
-                            f"{el_all:.0f}s, ETA {el_all / finished * (n_runs - finished):.0f}s)")
-                    tr = traces[run_key]
-                    cell = [sweep.cell_row(run.preset, names[i], s, d, e, jax.tree.map(lambda x: x[i], tr))
-                            for i in range(L)]
-                    cell_rows += [dict(r, d=int(dd)) for dd in grid[e] for r in cell] if s == "sync" else cell
-                rows += cell_rows
-                if on_cell is not None:
-                    on_cell(s, e, cell_rows)
+        log(f"[sweep] {len(todo)} cells of {L} levels ({kp.eval_envs} episodes, BID {kp.bid_eval_envs}); "
+            f"compiling {len(progs)} programs with {kp.compile_workers} threads"
+            + (f"; budget {kp.sweep_budget_s:.0f}s" if kp.sweep_budget_s else ""))
+    traces = {}  # (branch, first, e, d, n) -> Trace: sync reuses naive's d = 0 cell
+    missing = []
+    pool = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, kp.compile_workers))
+    futs, compiled = {}, {}
+    try:
+        for i, (s, e, d) in enumerate(todo):
+            if kp.sweep_budget_s and time.perf_counter() - t0 > kp.sweep_budget_s:
+                missing = todo[i:]
+                log(f"[sweep] budget of {kp.sweep_budget_s:.0f}s spent: {len(missing)} cells left for a later "
+                    f"call")
+                break
+            n = episodes(kp, s)
+            # Compile ahead in order of first use: this cell's program and the next compile_workers - 1.
+            for pe in progs[progs.index((e, n)):][: max(1, kp.compile_workers)]:
+                if pe not in futs:
+                    futs[pe] = pool.submit(compile_prog, *pe)
+            if (e, n) not in compiled:
+                fn, t_c = futs[(e, n)].result()
+                compiled[(e, n)] = fn
+                timing["compile_s"] += t_c
+            bi, fi = bnames[n].index(branch[s]), bnames[n].index(schemes.FIRST_CHUNK.get(branch[s], branch[s]))
+            tkey = (bi, fi, e, d, n)
+            if tkey not in traces:
+                t = time.perf_counter()
+                traces[tkey] = jax.device_get(compiled[(e, n)](levels, run.stats, params[s], keys[d][:, :n],
+                                                               i32(d), i32(bi), i32(fi)))
+                el = time.perf_counter() - t
+                steps = lp * n * (-(-kp.max_steps // e)) * e
+                timing["run_s"] += el
+                timing["env_steps"] += steps
+                ps = timing["per_scheme"].setdefault(s, {"run_s": 0.0, "env_steps": 0})
+                ps["run_s"] += el
+                ps["env_steps"] += steps
+                el_all = time.perf_counter() - t0
+                log(f"[sweep] {s:>12} e={e} d={d}  success {np.mean(traces[tkey].success[:L]):.3f} (mean of "
+                    f"{L} levels)  {steps / el:,.0f} env-steps/s  ({i + 1}/{len(todo)}, {el_all:.0f}s, ETA "
+                    f"{el_all / (i + 1) * (len(todo) - i - 1):.0f}s)")
+            tr = traces[tkey]
+            cell = [sweep.cell_row(run.preset, names[j], s, d, e, jax.tree.map(lambda x: x[j], tr))
+                    for j in range(L)]
+            if s == "sync":
+                cell = [dict(r, d=int(dd)) for dd in grid[e] for r in cell]
+            rows += cell
+            if on_cell is not None:
+                on_cell(s, e, d, cell)
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)  # compiles no cell will use are dropped
     timing["wall_s"] = time.perf_counter() - t0
     timing["env_steps_per_s"] = timing["env_steps"] / timing["run_s"] if timing["run_s"] else None
+    timing["missing"] = [list(c) for c in missing]
     for ps in timing["per_scheme"].values():
         ps["env_steps_per_s"] = ps["env_steps"] / ps["run_s"]
     order = {s: i for i, s in enumerate(kp.schemes)}

@@ -61,7 +61,8 @@ def acnet_loss(trainable: dict, frozen: dict, cfg: ModelConfig, acfg: ACNetConfi
     def one(lat, x0, d, tau, z, pk):  # one (sample, delay) pair; lat is shared across the K delays
         res = acnet_lib.residuals(trainable["acnet"], cfg, acfg, x0, d, pk)
         x = flow.interpolate(x0, z, tau)
-        v = model.velocity(params, cfg, lat, x, tau, res)
+        # first_residual: the frozen blocks before the injection get no backward pass (~2x faster at K=4)
+        v = model.velocity(params, cfg, lat, x, tau, res, acnet_lib.first_block(cfg, acfg))
         x1_hat = flow.denoised_estimate(x, tau, v)
         # Boundary term (eq. 7): first executable action vs the last action executed during the delay.
         jump = jnp.sum((x1_hat[d] - x0[jnp.maximum(d - 1, 0)]) ** 2) * (d > 0)

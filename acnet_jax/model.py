@@ -83,31 +83,42 @@ def _block(p: dict, cfg: ModelConfig, h: jax.Array, latent: jax.Array, temb: jax
 
 
 def hidden_states(params: dict, cfg: ModelConfig, latent: jax.Array, x: jax.Array, tau: jax.Array,
-                  residuals: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
-    """Run the L expert blocks. Returns (final hidden (H, W), per-block update norms (L,))."""
+                  residuals: jax.Array | None = None, first_residual: int = 0) -> tuple[jax.Array, jax.Array]:
+    """Run the L expert blocks. Returns (final hidden (H, W), per-block update norms (L,)).
+
+    residuals (L, W) are added to each block's input; rows before the static `first_residual` must be zero.
+    Those blocks then run as their own scan without a residual, so when only the residual is differentiated
+    (ACNet stage 2) autodiff sees that they do not depend on it and the backward pass skips them.
+    """
     if x.shape != (cfg.horizon, cfg.action_dim):
         raise ValueError(f"action chunk has shape {x.shape}, expected (H, action_dim) = "
                          f"({cfg.horizon}, {cfg.action_dim})")
+    if not 0 <= first_residual < cfg.depth:
+        raise ValueError(f"first_residual={first_residual} out of range for depth {cfg.depth}")
     ex = params["expert"]
     tau = jnp.broadcast_to(jnp.asarray(tau, jnp.float32), (cfg.horizon,))
     temb = nn.mlp(ex["time"], nn.sinusoidal(tau, cfg.width))
     h = nn.dense(ex["in"], x) + ex["pos"]
-    if residuals is None:
-        residuals = jnp.zeros((cfg.depth, cfg.width), h.dtype)
 
     def body(h, blk):
         p, r = blk
-        h_in = h + r                     # ACNet: h_l' = h_l + Z_l(c), broadcast over the H tokens
+        h_in = h if r is None else h + r  # ACNet: h_l' = h_l + Z_l(c), broadcast over the H tokens
         h_out = _block(p, cfg, h_in, latent, temb)
         return h_out, jnp.sqrt(jnp.mean(jnp.sum((h_out - h_in) ** 2, -1)))
 
-    h, updates = jax.lax.scan(body, h, (ex["blocks"], residuals))
-    return h, updates
+    if residuals is None:
+        return jax.lax.scan(body, h, (ex["blocks"], None))
+    k = first_residual
+    head = jax.tree.map(lambda a: a[:k], ex["blocks"])
+    tail = jax.tree.map(lambda a: a[k:], ex["blocks"])
+    h, u_head = jax.lax.scan(body, h, (head, None))
+    h, u_tail = jax.lax.scan(body, h, (tail, residuals[k:]))
+    return h, jnp.concatenate([u_head, u_tail])
 
 
 def velocity(params: dict, cfg: ModelConfig, latent: jax.Array, x: jax.Array, tau: jax.Array,
-             residuals: jax.Array | None = None) -> jax.Array:
-    h, _ = hidden_states(params, cfg, latent, x, tau, residuals)
+             residuals: jax.Array | None = None, first_residual: int = 0) -> jax.Array:
+    h, _ = hidden_states(params, cfg, latent, x, tau, residuals, first_residual)
     return pool_apply(params["pool"], cfg, h)
 
 

@@ -124,7 +124,7 @@ def test_resume_skips_every_stage(piped, capsys):
 
 
 def test_sweep_resumes_cell_by_cell(piped, tmp_path):
-    """Finished (scheme, e) programs come back from sweep_cells.jsonl; nothing is recompiled or rerun."""
+    """Finished (scheme, e, d) cells come back from sweep_cells.jsonl; nothing is recompiled or rerun."""
     import shutil
     run_dir = tmp_path / "run"
     shutil.copytree(piped["run"], run_dir)
@@ -133,8 +133,49 @@ def test_sweep_resumes_cell_by_cell(piped, tmp_path):
     kp = kinetix.get_preset("tiny", ["env_bench_steps=0"])  # a knob that changes no result
     logs = []
     assert kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)["sweep"] == "evaluated"
-    assert any("resuming: 4 (scheme, e)" in ln for ln in logs) and not any("compiling" in ln for ln in logs)
+    n_cells = len(kw.work_items(kp))
+    assert n_cells == 7  # sync e=1; naive, rtc, acnet at (e, d) = (1, 0), (1, 1)
+    assert any(f"resuming: {n_cells} cells" in ln for ln in logs) and not any("compiling" in ln for ln in logs)
     assert _csv(tmp_path / "out" / "sweep.csv") == _csv(piped["out"] / "sweep.csv")
+
+
+def test_sweep_cut_by_its_budget_writes_a_partial_table_then_resumes(piped, tmp_path):
+    """A sweep out of time leaves csv + table of its finished cells, marked incomplete; a later call completes."""
+    import shutil
+    run_dir = tmp_path / "run"
+    shutil.copytree(piped["run"], run_dir)
+    (run_dir / "sweep.csv").unlink()
+    (run_dir / "sweep_meta.json").unlink()
+    cells = (run_dir / "sweep_cells.jsonl").read_text().splitlines()
+    (run_dir / "sweep_cells.jsonl").write_text("\n".join(cells[:3]) + "\n")
+    kp = kinetix.get_preset("tiny", ["sweep_budget_s=1e-9", "env_bench_steps=0"])  # spent before any new cell
+    logs = []
+    did = kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)
+    assert did["sweep"] == "partial (4 cells left)"
+    assert not (run_dir / "sweep.csv").exists()
+    assert json.loads((run_dir / "sweep_meta.json").read_text())["complete"] is False
+    table = (tmp_path / "out" / "table.md").read_text()
+    assert "**Incomplete sweep**: 4 cells not evaluated" in table
+    first3 = {(json.loads(c)["scheme"], json.loads(c)["e"], json.loads(c)["d"]) for c in cells[:3]}
+    assert {(r["scheme"], int(r["e"]), int(r["d"]) if r["scheme"] != "sync" else 0)
+            for r in _csv(tmp_path / "out" / "sweep.csv")} == first3
+    # the cells arrive (here: restored, as a later call would have written them): the sweep completes
+    (run_dir / "sweep_cells.jsonl").write_text("\n".join(cells) + "\n")
+    did = kinetix.run(kinetix.get_preset("tiny", ["env_bench_steps=0"]), run_dir, tmp_path / "out", ["sweep"],
+                      log=logs.append)
+    assert did["sweep"] == "evaluated" and (run_dir / "sweep.csv").exists()
+    assert "Incomplete" not in (tmp_path / "out" / "table.md").read_text()
+    assert _csv(tmp_path / "out" / "sweep.csv") == _csv(piped["out"] / "sweep.csv")
+
+
+def test_work_items_run_the_headline_first_and_bid_last():
+    kp = kinetix.get_preset("tiny", ["schemes=bid,naive,sync,acnet", "delays=0,1,2", "grid=full"])
+    items = kw.work_items(kp)
+    head = [c for c in items if (c[1] in (1, 2) if c[0] == "sync" else c[1] == max(1, c[2]))]
+    assert items[: len(head)] == head                        # e = max(1, d) first, for every scheme
+    assert [c[0] for c in head] == ["sync"] * 2 + ["naive"] * 3 + ["acnet"] * 3 + ["bid"] * 3
+    assert len(items) == len(set(items)) == 8 + 3 * 20  # sync: one per e (1..8); others: 8 + 7 + 5 (e, d) cells
+    assert ("sync", 5, 0) in items and ("naive", 6, 2) in items and ("naive", 7, 2) not in items
 
 
 def test_stale_artifact_is_an_error(piped, tmp_path):
@@ -180,7 +221,9 @@ def test_with_level_under_vmap():
 
 def test_preset_and_cli_parsing():
     kp = kinetix.get_preset("full")
-    assert len(kp.levels) == 12 and kp.eval_envs == 2048 and kp.horizon == 8 and kp.flow_steps == 5
+    assert len(kp.levels) == 12 and kp.horizon == 8 and kp.flow_steps == 5 and kp.sweep_budget_s > 0
+    ref = kinetix.get_preset("reference")
+    assert ref.eval_envs == ref.bid_eval_envs == 2048 and ref.ppo_seeds == 8 and ref.sweep_budget_s == 0
     kp2 = kinetix.get_preset("tiny", ["ppo_steps=4096", "delays=0,2", "schemes=naive,acnet", "lr=0.001"])
     assert kp2.ppo_steps == 4096 and kp2.delays == (0, 2) and kp2.schemes == ("naive", "acnet") and kp2.lr == 1e-3
     assert kinetix.parse_stages("all") == list(ks.STAGES)

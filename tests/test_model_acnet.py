@@ -357,3 +357,27 @@ def test_training_rtc_loss_excludes_the_prefix(policy):
     assert ref == pytest.approx(err[~prefix].mean(), rel=1e-5)
     # 3) With d = 0 always, it is the base loss on the same noise draws.
     assert float(d0) == pytest.approx(float(base), rel=1e-6)
+
+
+def test_split_scan_matches_single_scan_and_skips_frozen_backward(policy):
+    # first_residual runs the blocks before the injection as their own scan: same values (to float
+    # rounding: two programs), and the gradient w.r.t. the residual does not depend on that split.
+    acfg = ACNetConfig(heads=2, inject=(2,))
+    acn = _acnet_params(policy, acfg)
+    acn = {**acn, "zero": jax.tree.map(lambda z: jax.random.normal(jax.random.key(7), z.shape) * 0.1, acn["zero"])}
+    latent = model.encode(policy, CFG, jnp.ones((5,)) * 0.2, jnp.int32(0))
+    x = jax.random.uniform(jax.random.key(8), (H, A), minval=-1, maxval=1)
+    first = acnet.first_block(CFG, acfg)
+    assert first == 2
+
+    def v(a, k):
+        res = acnet.residuals(a, CFG, acfg, x, jnp.int32(2))
+        return model.velocity(policy, CFG, latent, x, jnp.float32(0.4), res, k)
+
+    np.testing.assert_allclose(v(acn, first), v(acn, 0), atol=1e-5)
+    g_split = jax.grad(lambda a: jnp.sum(v(a, first) ** 2))(acn)
+    g_one = jax.grad(lambda a: jnp.sum(v(a, 0) ** 2))(acn)
+    jax.tree.map(lambda p, q: np.testing.assert_allclose(p, q, rtol=1e-4, atol=1e-6), g_split, g_one)
+    assert float(jnp.abs(g_split["zero"]["w"]).sum()) > 0
+    with pytest.raises(ValueError, match="first_residual=8"):
+        model.velocity(policy, CFG, latent, x, jnp.float32(0.4), None, 8)

@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# GPU: the whole Kinetix benchmark (`--preset full`, every stage) started in the background so it can outlive
+# one 10-minute device call; follow it with experiments/gpu/watch.sh, which also brings the outputs back.
+#   ACNET_COMMIT=$(git rev-parse --short HEAD) bash experiments/gpu/kinetix_full.sh [--set name=value ...]
+# (KX_PRESET=tiny for a dry run of the mechanics)
+source experiments/gpu/setup.sh
+mkdir -p runs/kinetix_out
+export PYTHONUNBUFFERED=1 ACNET_COMMIT
+setsid nohup bash -c "python3 -m acnet_jax.kinetix --preset ${KX_PRESET:-full} --run-dir runs/kinetix --out runs/kinetix_out \
+  --stage all --xla-cache runs/xla_cache $* > runs/kinetix.log 2>&1; echo \$? > runs/kinetix.rc" \
+  < /dev/null > /dev/null 2>&1 &
+echo "started kinetix pipeline (pid $!)"
