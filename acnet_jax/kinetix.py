@@ -23,7 +23,10 @@ Budgets from throughput (`--preset probe` measures every rate below into stages.
   sweep     T = sum over cells of L * eval_envs * max_steps / X_eval(scheme, e)   (sweep.per_scheme; the
             policy runs every e steps, so X_eval grows with e); cells per scheme: 24 (full grid) or 5
             (headline), sync 8 or 4
-plus the compile times (compile_s), overlapped where the code can.
+plus the compile times (compile_s), overlapped where the code can. Measured on one H100 (experiments/results/
+kinetix*/): X_ppo 259k env-steps/s (24 runs x 512 envs), X_data 222k, policies ~37 vmapped steps/s at
+batch 512 (ACNet K = 4 steps ~1.9x a base step); `full` = ~5 min experts, ~0.5 min data, ~8 min policies,
+then the sweep's own budget (sweep_budget_s).
 """
 from __future__ import annotations
 

@@ -55,7 +55,7 @@ class KinetixPreset:
     # Defaults: fitted to ~25 min on one H100 from the probe's throughputs (acnet_jax.kinetix docstring);
     # PRESETS["reference"] has the reference protocol's sizes (REFERENCE §5), hours of GPU time.
     # experts: PPO with the RTC settings except the rollout shape; ppo_steps = env steps per seed per level
-    ppo_steps: int = _knob(80 * 32_768, "experts")  # 2.6M: 80 updates of 512 envs x 64 steps
+    ppo_steps: int = _knob(70 * 32_768, "experts")  # 2.3M: 70 updates of 512 envs x 64 steps (~3.5 min, H100)
     ppo_seeds: int = _knob(2, "experts")
     ppo_envs: int = _knob(512, "experts")
     ppo_rollout: int = _knob(64, "experts")     # reference: 256 envs x 256 steps (4x fewer updates per step)

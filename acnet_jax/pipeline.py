@@ -48,8 +48,8 @@ def provenance() -> dict:
                                     capture_output=True, text=True, check=False).stdout.strip())
     except OSError:
         commit, dirty = "unknown", False
-    if commit == "unknown":  # a copy without .git (the GPU machine): the launcher passes the commit
-        commit = os.environ.get("ACNET_COMMIT", "unknown")
+    if os.environ.get("ACNET_COMMIT"):  # a copy whose .git is not this tree's (the GPU machine): the launcher knows
+        commit, dirty = os.environ["ACNET_COMMIT"], False
     dev = jax.devices()[0]
     return {"commit": commit + ("+dirty" if dirty else ""), "device": f"{dev.platform}:{dev.device_kind}",
             "num_devices": jax.device_count(), "cpu_count": os.cpu_count(), "jax": jax.__version__,

@@ -5,6 +5,8 @@
 # (KX_PRESET=tiny for a dry run of the mechanics)
 source experiments/gpu/setup.sh
 mkdir -p runs/kinetix_out
+# Resuming from a carried runs/kinetix/experts.npz: keep the committed record of the stage that made it.
+[ -f runs/kinetix/experts.npz ] && cp -n experiments/results/kinetix/stages.json runs/kinetix_out/ 2>/dev/null
 export PYTHONUNBUFFERED=1 ACNET_COMMIT
 setsid nohup bash -c "python3 -m acnet_jax.kinetix --preset ${KX_PRESET:-full} --run-dir runs/kinetix --out runs/kinetix_out \
   --stage all --xla-cache runs/xla_cache $* > runs/kinetix.log 2>&1; echo \$? > runs/kinetix.rc" \
