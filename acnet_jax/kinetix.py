@@ -11,8 +11,8 @@ A stage whose artifact is in the run dir is skipped (made with other knobs: an e
 
 Run dir: experts.npz (kept PPO actors, bfloat16, a few MB, + solve rates), data.json (the imitation data
 itself is regenerated from experts.npz and the seed whenever a policy stage must train), base24 / base /
-training_rtc / acnet .ckpt (stacked per level), sweep_cells.jsonl (finished (scheme, e) programs: the
-sweep resumes cell by cell), sweep.csv + sweep_meta.json when the sweep is complete.
+training_rtc / acnet .ckpt (stacked per level), sweep_cells.jsonl (finished (scheme, e, d) cells: the
+sweep resumes cell by cell), sweep_meta.json (complete or not), sweep.csv when the sweep is complete.
 Outputs (--out): experts.csv, sweep.csv, table.md, success_vs_delay.png, stages.json.
 
 Budgets from throughput (`--preset probe` measures every rate below into stages.json; L = 12 levels):
@@ -24,9 +24,9 @@ Budgets from throughput (`--preset probe` measures every rate below into stages.
             policy runs every e steps, so X_eval grows with e); cells per scheme: 24 (full grid) or 5
             (headline), sync 8 or 4
 plus the compile times (compile_s), overlapped where the code can. Measured on one H100 (experiments/results/
-kinetix*/): X_ppo 259k env-steps/s (24 runs x 512 envs), X_data 222k, policies ~37 vmapped steps/s at
-batch 512 (ACNet K = 4 steps ~1.9x a base step); `full` = ~5 min experts, ~0.5 min data, ~8 min policies,
-then the sweep's own budget (sweep_budget_s).
+kinetix*/): X_ppo 259k env-steps/s (24 runs x 512 envs; experts stage 288 s), X_data 222k (data 26 s), base
+policy ~37 vmapped steps/s at batch 512. Estimated from those, not yet measured end to end: `full` policies
+~8 min, then the sweep's own budget (sweep_budget_s).
 """
 from __future__ import annotations
 
@@ -179,9 +179,7 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | Non
 
 def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, experts: dict | None, out: pathlib.Path,
                         missing=(), plot: bool = True) -> None:
-    order = {s: i for i, s in enumerate(kp.schemes)}
-    names = ks.level_names(kp)
-    rows = sorted(rows, key=lambda r: (order[r["scheme"]], r["d"], r["e"], names.index(r["task"])))
+    rows = kw.sort_rows(kp, rows)
     sweep.write_csv(rows, out / "sweep.csv")
     (out / "table.md").write_text(table_md(kp, rows, pct, experts, missing))
     if not plot:

@@ -52,7 +52,7 @@ class KinetixPreset:
     max_steps: int = _knob(256, "experts")
     action_noise: float = _knob(0.1, "experts")
     seed: int = _knob(0, "experts")
-    # Defaults: fitted to ~25 min on one H100 from the probe's throughputs (acnet_jax.kinetix docstring);
+    # Defaults: sized for ~25 min on one H100 from the measured throughputs (acnet_jax.kinetix docstring);
     # PRESETS["reference"] has the reference protocol's sizes (REFERENCE §5), hours of GPU time.
     # experts: PPO with the RTC settings except the rollout shape; ppo_steps = env steps per seed per level
     ppo_steps: int = _knob(70 * 32_768, "experts")  # 2.3M: 70 updates of 512 envs x 64 steps (~3.5 min, H100)
@@ -91,7 +91,7 @@ class KinetixPreset:
     schemes: tuple[str, ...] = _knob(SCHEMES, "sweep")
     sweep_budget_s: float = _knob(480.0, None)    # no new sweep cell starts after this (0 = none); resumable
     env_bench_steps: int = _knob(256, None)       # env-only stepping for the throughput figure (0 = skip)
-    compile_workers: int = _knob(8, None)         # sweep programs (one per e) compiled in parallel
+    compile_workers: int = _knob(8, None)         # sweep programs compiled ahead, in parallel
 
     def __post_init__(self):
         if not self.levels or not all(isinstance(lv, str) and lv for lv in self.levels):

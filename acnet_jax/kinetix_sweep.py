@@ -1,10 +1,12 @@
-"""Kinetix delay sweep: every (scheme, d, e) cell on all levels, one compiled program per e.
+"""Kinetix delay sweep: every (scheme, d, e) cell on all levels, one compiled program per (e, episode count).
 
 A cell is acnet_jax.rollout's batched episode, vmapped over levels (each with its own params and
 normalisation) and envs. Schemes enter through one `lax.switch` on an index that is traced but not
 vmapped, so only the chosen scheme runs and one program per e serves every scheme and every d (d is
-traced as in deploy.make_rollout). Kinetix's physics dominates compile time, so this is 8 programs for the
-full grid instead of 8 per scheme; they are compiled ahead in a thread pool while finished ones run.
+traced as in deploy.make_rollout); BID runs fewer episodes (bid_eval_envs), so it has its own program per e.
+Kinetix's physics dominates compile time, so this is 8 (+ 8 for BID) programs for the full grid instead of
+8 per scheme; they are compiled ahead in a thread pool, in order of first use, while finished ones run.
+Cells run headline first (`work_items`) under an optional time budget and are persisted one by one.
 Sync is naive at d = 0 (the robot waits: the episode does not depend on d), reused for every d.
 """
 from __future__ import annotations
@@ -221,9 +223,13 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
     timing["missing"] = [list(c) for c in missing]
     for ps in timing["per_scheme"].values():
         ps["env_steps_per_s"] = ps["env_steps"] / ps["run_s"]
-    order = {s: i for i, s in enumerate(kp.schemes)}
-    rows.sort(key=lambda r: (order[r["scheme"]], r["d"], r["e"], names.index(r["task"])))
-    return rows, timing
+    return sort_rows(kp, rows), timing
+
+
+def sort_rows(kp: KinetixPreset, rows: list[dict]) -> list[dict]:
+    """The csv order: scheme (as in kp.schemes), d, e, level."""
+    order, names = {s: i for i, s in enumerate(kp.schemes)}, level_names(kp)
+    return sorted(rows, key=lambda r: (order[r["scheme"]], r["d"], r["e"], names.index(r["task"])))
 
 
 def level_mean_rows(rows: list[dict], e_of_d=None) -> list[dict]:

@@ -25,7 +25,7 @@ frozen, head = acnet_lib.split(params)
 tr = {"pool": head["pool"], "acnet": jax.vmap(lambda kk, p: acnet_lib.init(kk, cfg, acfg, p))(
     jax.random.split(k, L), head["pool"])}
 ocfg = train.optim_config(tc)
-loss_base = lambda p, fr, b, kk: train.base_loss_fn(cfg, fcfg)(p, fr, b, kk)  # noqa: E731
+loss_base = train.base_loss_fn(cfg, fcfg)
 loss_acn = train.acnet_loss_fn(cfg, acfg, fcfg, tc)
 for prec in ("default", "bfloat16"):
     for name, lf, t, fr in (("base", loss_base, params, {}), ("acnet_K4", loss_acn, tr, frozen)):
