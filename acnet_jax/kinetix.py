@@ -5,6 +5,13 @@
     python -m acnet_jax.kinetix --preset full --run-dir runs/kinetix --stage data,policies
     python -m acnet_jax.kinetix --preset full --run-dir runs/kinetix --stage sweep
 
+Level groups, for device calls shorter than the whole benchmark: the experts stage covers every level once;
+then each group runs data, policies and sweep on its levels in one call, in run-dir/group_<positions>/, and
+the groups' --out dirs merge into the full table (cells count only once every level has them):
+
+    python -m acnet_jax.kinetix --preset full --out runs/g0 --set subset=grasp_easy,hard_lunar_lander --deadline-s 440
+    python -m acnet_jax.kinetix --preset full --out experiments/results/kinetix --merge runs/g0 runs/g1 runs/g2
+
 A stage whose artifact is in the run dir is skipped (made with other knobs: an error naming them);
 `--force` redoes the named stages and every later one. Budgets are knobs of KinetixPreset
 (acnet_jax.kinetix_stages), e.g. `--set ppo_steps=33554432 demo_transitions=262144`.
@@ -123,7 +130,8 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | Non
     missing: (scheme, e, d) cells not evaluated (a sweep cut by its time budget); they show as "–".
     """
     delays = sorted(kp.delays)
-    head = kw.level_mean_rows(rows, lambda d: max(1, d))
+    gone = set(map(tuple, missing))
+    head = kw.level_mean_rows([r for r in rows if _cell(r) not in gone], lambda d: max(1, d))
     names = ks.level_names(kp)
     out = [f"# Kinetix: success at the first episode end, mean of {len(names)} levels",
            "", f"H = {kp.horizon}, {kp.flow_steps} Euler steps, e = max(1, d), {kp.eval_envs} episodes per level "
@@ -167,7 +175,8 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | Non
     es = sorted({r["e"] for r in rows})
     if len(es) > len({max(1, d) for d in delays}):
         out += ["", "## Full grid: mean success over levels, rows d, columns e", ""]
-        grid = {(r["scheme"], r["d"], r["e"]): r["success"] for r in kw.level_mean_rows(rows)}
+        grid = {(r["scheme"], r["d"], r["e"]): r["success"]
+                for r in kw.level_mean_rows([r for r in rows if _cell(r) not in gone])}
         for s in schemes:
             out += [f"**{plots.LABEL.get(s, s)}**", "", "| d \\ e | " + " | ".join(map(str, es)) + " |",
                     "|" + "---|" * (len(es) + 1)]
@@ -184,9 +193,58 @@ def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, experts: dict | None
     (out / "table.md").write_text(table_md(kp, rows, pct, experts, missing))
     if not plot:
         return
-    head = kw.level_mean_rows(rows, lambda d: max(1, d))
+    gone = set(map(tuple, missing))
+    head = kw.level_mean_rows([r for r in rows if _cell(r) not in gone], lambda d: max(1, d))
     plots.success_vs_delay(head, out / "success_vs_delay.png",
                            f"Kinetix ({len(kp.levels)} levels): success vs delay, H={kp.horizon}, e=max(1,d)")
+
+
+def _cell(r: dict) -> tuple[str, int, int]:
+    """The (scheme, e, d) work item a csv row came from (sync's rows repeat its d = 0 cell over d)."""
+    return r["scheme"], r["e"], 0 if r["scheme"] == "sync" else r["d"]
+
+
+def merge(kp: KinetixPreset, group_outs, out_dir, experts_report: dict | None = None, log=print) -> list:
+    """One table from level groups' outputs (`--set subset=...` runs); returns the (scheme, e, d) cells missing.
+
+    Each group's out dir holds sweep.csv and sweep_meta.json; their sweep knobs must equal kp's but for the
+    levels, and together the groups must hold only levels of kp. A cell counts only when every level of kp has
+    it: incomplete ones stay in sweep.csv and show as missing in the table.
+    """
+    def knobs(cfg):
+        return {k: v for k, v in cfg.items() if k not in ("levels", "subset")}
+
+    want = knobs(json.loads(json.dumps(kp.stage_config("sweep"))))
+    names, rows, owner, pct = ks.level_names(kp), [], {}, None
+    for g in map(pathlib.Path, group_outs):
+        meta_path = g / "sweep_meta.json"
+        if not meta_path.exists() or not (g / "sweep.csv").exists():
+            raise FileNotFoundError(f"{g}: no sweep_meta.json / sweep.csv (not a level group's --out dir?)")
+        meta = json.loads(meta_path.read_text())
+        diff = {k: (v, want.get(k)) for k, v in knobs(meta["config"]).items() if want.get(k) != v}
+        if diff:
+            raise ValueError(f"{g} was swept with other knobs than --preset/--set give (got, want): {diff}")
+        pct = pct or meta["pct"]
+        if meta["pct"] != pct:
+            raise ValueError(f"{g}: trainable % {meta['pct']} differ from another group's {pct}")
+        g_rows = _read_sweep_csv(g / "sweep.csv")
+        for lv in sorted({r["task"] for r in g_rows}):
+            if lv not in names:
+                raise ValueError(f"{g} holds level {lv!r}, not one of {names}")
+            if lv in owner:
+                raise ValueError(f"level {lv!r} is in two groups: {owner[lv]} and {g}")
+            owner[lv] = g
+        rows += g_rows
+    have: dict = {}
+    for r in rows:
+        have.setdefault(_cell(r), set()).add(r["task"])
+    missing = [c for c in kw.work_items(kp) if have.get(c, set()) != set(names)]
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_sweep_outputs(kp, rows, pct, experts_report, out, missing)
+    log(f"[merge] {len(rows)} rows of {len(owner)}/{len(names)} levels from {len(group_outs)} groups; "
+        f"{len(missing)} of {len(kw.work_items(kp))} cells incomplete; wrote {out / 'table.md'}")
+    return missing
 
 
 class _Stages:
@@ -204,10 +262,11 @@ class _Stages:
         self.path.write_text(json.dumps(self.data, indent=2))
 
 
-def _artifacts(run_dir: pathlib.Path, stage: str) -> list[pathlib.Path]:
-    return {"experts": [run_dir / "experts.npz"], "data": [run_dir / "data.json"],
-            "policies": [pipeline._ckpt(run_dir, s) for s in ks.POLICY_STAGES],
-            "sweep": [run_dir / "sweep_cells.jsonl", run_dir / "sweep.csv", run_dir / "sweep_meta.json"]}[stage]
+def _artifacts(run_dir: pathlib.Path, stage: str, kp: KinetixPreset) -> list[pathlib.Path]:
+    g = run_dir / ks.group_dir(kp)  # a level group's data, policies and sweep live in their own sub-dir
+    return {"experts": [run_dir / "experts.npz"], "data": [g / "data.json"],
+            "policies": [pipeline._ckpt(g, s) for s in ks.POLICY_STAGES],
+            "sweep": [g / "sweep_cells.jsonl", g / "sweep.csv", g / "sweep_meta.json"]}[stage]
 
 
 def _check_json_config(path: pathlib.Path, want: dict) -> dict:
@@ -218,21 +277,33 @@ def _check_json_config(path: pathlib.Path, want: dict) -> dict:
     return meta
 
 
-def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=print, command: str = "") -> dict:
-    """Run (or resume) the named stages; returns {stage: what it did}. See the module docstring."""
+def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=print, command: str = "",
+        deadline_s: float = 0.0) -> dict:
+    """Run (or resume) the named stages; returns {stage: what it did}. See the module docstring.
+
+    deadline_s > 0: no new sweep cell starts once this many seconds have passed since the call began (a
+    device call of fixed length), on top of kp.sweep_budget_s.
+    """
     from envs.kinetix import KinetixEnv, stack_levels
 
+    t_call = time.perf_counter()
     run_dir, out = pathlib.Path(run_dir), pathlib.Path(out_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    kg, idx = ks.group_preset(kp), ks.group_index(kp)  # the level group the later stages run on
+    gdir = run_dir / ks.group_dir(kp)
+    gdir.mkdir(parents=True, exist_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     if force:
         for s in STAGES[STAGES.index(stages[0]):]:
-            for a in _artifacts(run_dir, s):
+            for a in _artifacts(run_dir, s, kp):
                 a.unlink(missing_ok=True)
     book = _Stages(out / "stages.json", command)
     envs = [KinetixEnv(lv, action_noise=kp.action_noise, max_steps=kp.max_steps) for lv in kp.levels]
     env, L = envs[0], len(envs)
     levels = ks.shard_leading(stack_levels(envs), ks.padded(L))
+    g_levels = ks.shard_leading(stack_levels([envs[i] for i in idx]), ks.padded(len(idx))) if kp.subset else levels
+    if kp.subset:
+        log(f"[group] data, policies and sweep on {len(idx)} of {L} levels: {', '.join(ks.level_names(kg))} "
+            f"(run dir {gdir})")
     k_exp, k_data, k_pol, k_sweep = jax.random.split(jax.random.key(kp.seed), 4)
     did, memo = {}, {}
 
@@ -259,6 +330,9 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                                extra["report"])
         return memo["experts"]
 
+    def group_experts():
+        return ks.slice_experts(*experts(), idx) if kp.subset else experts()
+
     if exp_path.exists():
         rep = experts()[1]
         _write_rows_csv(ks.experts_rows(kp, rep), out / "experts.csv")
@@ -269,29 +343,29 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
             + (f"; flagged (< {kp.flag_solve}): {', '.join(flagged)}" if flagged else ""))
 
     # ---- data (kept in memory only; regenerated when a policy stage needs it)
-    data_path = run_dir / "data.json"
+    data_path = gdir / "data.json"
 
     def get_data():
         if "data" not in memo:
             t = time.perf_counter()
-            ds, stats, report = ks.collect_data(kp, env, levels, experts()[0], k_data, log)
+            ds, stats, report = ks.collect_data(kg, env, g_levels, group_experts()[0], k_data, log)
             memo["data"] = (ds, stats, report)
             if data_path.exists():
-                old = _check_json_config(data_path, kp.stage_config("data"))["report"]
+                old = _check_json_config(data_path, kg.stage_config("data"))["report"]
                 if not np.allclose(old["obs_mean"], report["obs_mean"], rtol=1e-4, atol=1e-5):
                     log(f"[data] warning: regenerated data differ from {data_path} (another device?)")
             else:
-                data_path.write_text(json.dumps({"config": kp.stage_config("data"), "report": report}, indent=2))
+                data_path.write_text(json.dumps({"config": kg.stage_config("data"), "report": report}, indent=2))
                 book.record("data", time.perf_counter() - t, compile_s=report["compile_s"],
                             env_steps=report["env_steps"], env_steps_per_s=report["env_steps_per_s"],
                             dataset_gb=report["bytes"] / 2**30)
             log(f"[data] demo success " + ", ".join(f"{n} {s:.2f}" for n, s in
-                                                    zip(ks.level_names(kp), report["demo_success"])))
+                                                    zip(ks.level_names(kg), report["demo_success"])))
         return memo["data"]
 
     if "data" in stages:
         if data_path.exists():
-            _check_json_config(data_path, kp.stage_config("data"))
+            _check_json_config(data_path, kg.stage_config("data"))
             did["data"] = "resumed"
         else:
             get_data()
@@ -299,11 +373,11 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
 
     # ---- policies
     if "policies" in stages or "sweep" in stages:
-        missing = [p for p in _artifacts(run_dir, "policies") if not p.exists()]
+        missing = [p for p in _artifacts(run_dir, "policies", kp) if not p.exists()]
         if missing and "policies" not in stages:
             raise FileNotFoundError(f"missing {', '.join(map(str, missing))}: run --stage policies first")
         t = time.perf_counter()
-        run_obj, info = ks.train_policies(kp, env, get_data, run_dir, k_pol, log)
+        run_obj, info = ks.train_policies(kg, env, get_data, gdir, k_pol, log)
         if missing:
             steps = {n: v["steps_per_level"] for n, v in info.items() if "steps_per_level" in v}
             book.record("policies", time.perf_counter() - t, stage_s={n: v["seconds"] for n, v in info.items()},
@@ -313,10 +387,10 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
 
     # ---- sweep
     if "sweep" in stages:
-        csv_path, cells_path, meta_path = _artifacts(run_dir, "sweep")[1], run_dir / "sweep_cells.jsonl", \
-            run_dir / "sweep_meta.json"
-        cfg = kp.stage_config("sweep")
-        pct = {s: sweep.trainable_pct(s, run_obj) for s in kp.schemes}
+        cells_path, csv_path, meta_path = _artifacts(run_dir, "sweep", kp)
+        cfg = kg.stage_config("sweep")
+        pct = {s: sweep.trainable_pct(s, run_obj) for s in kg.schemes}
+        ex_report = group_experts()[1] if exp_path.exists() else None
         if csv_path.exists():
             _check_json_config(meta_path, cfg)
             rows, missing = _read_sweep_csv(csv_path), []
@@ -330,7 +404,6 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                         done[(c["scheme"], c["e"], c["d"])] = c["rows"]
             if done:
                 log(f"[sweep] resuming: {len(done)} cells already done")
-            ex_report = experts()[1] if exp_path.exists() else None
 
             def on_cell(s, e, d, cell_rows):
                 with open(cells_path, "a") as f:
@@ -338,16 +411,21 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                 done[(s, e, d)] = cell_rows
                 # csv and table follow every cell: a run stopped at any point leaves what it finished (the
                 # plot, ~1 s each, only at the end)
-                write_sweep_outputs(kp, [r for rs in done.values() for r in rs], pct, ex_report, out,
-                                    missing=[c for c in kw.work_items(kp) if c not in done], plot=False)
+                write_sweep_outputs(kg, [r for rs in done.values() for r in rs], pct, ex_report, out,
+                                    missing=[c for c in kw.work_items(kg) if c not in done], plot=False)
 
             t = time.perf_counter()
             n_before = len(done)
             with concurrent.futures.ThreadPoolExecutor(1) as pool:
                 # env-only program compiles beside the sweep's; timed after it, on an idle device
-                prog = pool.submit(kw.compile_env_only, env, levels, kp.eval_envs, kp.env_bench_steps,
+                prog = pool.submit(kw.compile_env_only, env, g_levels, kp.eval_envs, kp.env_bench_steps,
                                    k_sweep) if kp.env_bench_steps else None
-                rows, timing = kw.run_sweep(kp, env, levels, run_obj, k_sweep, dict(done), on_cell, log)
+                budget = kp.sweep_budget_s
+                if deadline_s:
+                    left = max(1e-9, deadline_s - (time.perf_counter() - t_call))
+                    budget = min(budget, left) if budget else left
+                rows, timing = kw.run_sweep(dataclasses.replace(kg, sweep_budget_s=budget), env, g_levels, run_obj,
+                                            k_sweep, dict(done), on_cell, log)
                 bench = kw.env_only_rate(prog.result()) if prog else None
             if bench:
                 log(f"[sweep] env-only stepping: {bench['env_steps_per_s']:,.0f} env-steps/s "
@@ -356,15 +434,16 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
             complete = not missing
             if complete:
                 sweep.write_csv(rows, csv_path)
-            meta_path.write_text(json.dumps({"config": cfg, "complete": complete, "timing": timing, "pct": pct},
-                                            indent=2))
+            meta = json.dumps({"config": cfg, "complete": complete, "timing": timing, "pct": pct}, indent=2)
+            meta_path.write_text(meta)
+            (out / "sweep_meta.json").write_text(meta)  # beside the outputs: what --merge reads
             book.record("sweep", time.perf_counter() - t, compile_s=timing["compile_s"], run_s=timing["run_s"],
                         env_steps=timing["env_steps"], async_eval_env_steps_per_s=timing["env_steps_per_s"],
                         env_only_env_steps_per_s=bench and bench["env_steps_per_s"], env_only=bench,
                         per_scheme=timing["per_scheme"], cells_resumed=n_before,
-                        cells_missing=len(timing["missing"]), budget_s=kp.sweep_budget_s)
+                        cells_missing=len(timing["missing"]), budget_s=budget)
             did["sweep"] = "evaluated" if complete else f"partial ({len(timing['missing'])} cells left)"
-        write_sweep_outputs(kp, rows, pct, experts()[1] if exp_path.exists() else None, out, missing)
+        write_sweep_outputs(kg, rows, pct, ex_report, out, missing)
         log(f"[sweep] wrote {out / 'sweep.csv'}, {out / 'table.md'}")
         log((out / "table.md").read_text())
     return did
@@ -378,6 +457,11 @@ def main(argv=None) -> None:
     ap.add_argument("--stage", default="all", help="all, or a comma list of " + ", ".join(STAGES))
     ap.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE", help="override preset knobs")
     ap.add_argument("--force", action="store_true", help="redo the named stages and every later one")
+    ap.add_argument("--deadline-s", type=float, default=0.0, metavar="S",
+                    help="no new sweep cell after S seconds since the command started (a fixed-length device call)")
+    ap.add_argument("--merge", nargs="+", default=None, metavar="GROUP_OUT",
+                    help="instead of running: one table from level groups' --out dirs (runs with --set subset=...); "
+                         "the expert solve rates come from --run-dir's experts.npz when present")
     ap.add_argument("--xla-cache", default=None, metavar="DIR",
                     help="persistent XLA compilation cache (a rerun, e.g. after a time-out, skips its compiles)")
     args = ap.parse_args(argv)
@@ -386,8 +470,15 @@ def main(argv=None) -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     kp = get_preset(args.preset, args.set)
     argv = sys.argv[1:] if argv is None else argv
+    if args.merge:
+        exp_path = pathlib.Path(args.run_dir) / "experts.npz"
+        rep = checkpoint.load(exp_path, expected_config=kp.stage_config("experts"))[3]["report"] \
+            if exp_path.exists() else None
+        missing = merge(kp, args.merge, args.out, rep)
+        print(json.dumps({"merged": len(args.merge), "missing_cells": len(missing)}))
+        return
     did = run(kp, args.run_dir, args.out, parse_stages(args.stage), args.force,
-              command="python -m acnet_jax.kinetix " + " ".join(argv))
+              command="python -m acnet_jax.kinetix " + " ".join(argv), deadline_s=args.deadline_s)
     print(json.dumps(did))
 
 

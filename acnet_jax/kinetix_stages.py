@@ -49,6 +49,10 @@ def _knob(default, stage: str | None):
 class KinetixPreset:
     """Every budget of the benchmark as one flat knob (override on the CLI with --set name=value)."""
     levels: tuple[str, ...] = _knob(LEVELS, "experts")  # names under kinetix/levels/l or level JSON paths
+    # A level group: data, policies and sweep on these of `levels` only (experts still cover all of `levels`),
+    # in their own sub-run-dir; groups that partition `levels` merge into one table (`kinetix --merge`).
+    # Each group fits a shorter device call than the whole benchmark.
+    subset: tuple[str, ...] = _knob((), "data")
     max_steps: int = _knob(256, "experts")
     action_noise: float = _knob(0.1, "experts")
     seed: int = _knob(0, "experts")
@@ -98,6 +102,10 @@ class KinetixPreset:
             raise ValueError(f"KinetixPreset.levels must be a non-empty tuple of level names, got {self.levels!r}")
         if len(set(self.levels)) != len(self.levels):
             raise ValueError(f"KinetixPreset.levels repeats a level: {self.levels!r}")
+        unknown = [lv for lv in self.subset if lv not in self.levels]
+        if unknown or len(set(self.subset)) != len(self.subset):
+            raise ValueError(f"KinetixPreset.subset {self.subset!r}: " + (f"{unknown} not in levels {self.levels}"
+                             if unknown else "repeats a level"))
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if f.type == "int" and (isinstance(v, bool) or not isinstance(v, int) or v < (0 if f.name in (
@@ -120,6 +128,28 @@ class KinetixPreset:
         """The knobs `stage` and the stages before it depend on: an artifact made with others is stale."""
         upto = STAGES[: STAGES.index(stage) + 1]
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.metadata["stage"] in upto}
+
+
+def group_preset(kp: KinetixPreset) -> KinetixPreset:
+    """What the data, policy and sweep stages run on: kp with levels = its subset (kp itself without one)."""
+    return dataclasses.replace(kp, levels=kp.subset, subset=()) if kp.subset else kp
+
+
+def group_index(kp: KinetixPreset) -> list[int]:
+    """Positions of the group's levels in kp.levels (rows of the experts' level axis)."""
+    return [kp.levels.index(lv) for lv in group_preset(kp).levels]
+
+
+def group_dir(kp: KinetixPreset) -> str:
+    """The sub-run-dir of a level group ("" for all levels), named by level positions: group_0-1-2-3."""
+    return "group_" + "-".join(map(str, group_index(kp))) if kp.subset else ""
+
+
+def slice_experts(experts: dict, report: dict, idx: list[int]) -> tuple[dict, dict]:
+    """The experts and their report restricted to the levels at positions idx (a level group)."""
+    ex = {"actor": jax.tree.map(lambda x: x[np.asarray(idx)], experts["actor"]), "n_kept": experts["n_kept"][idx]}
+    per_level = ("levels", "solve", "random_solve", "kept", "mixture_solve", "final_train_success")
+    return ex, {k: ([v[i] for i in idx] if k in per_level else v) for k, v in report.items()}
 
 
 def level_names(kp: KinetixPreset) -> list[str]:

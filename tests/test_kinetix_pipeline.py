@@ -168,6 +168,78 @@ def test_sweep_cut_by_its_budget_writes_a_partial_table_then_resumes(piped, tmp_
     assert _csv(tmp_path / "out" / "sweep.csv") == _csv(piped["out"] / "sweep.csv")
 
 
+def _group_out(piped, tmp_path, level):
+    """A level group's --out dir cut from the full run's outputs (the rows it would hold for `level`)."""
+    g = tmp_path / f"out_{level}"
+    g.mkdir()
+    rows = [r for r in _csv(piped["out"] / "sweep.csv") if r["task"] == level]
+    with open(g / "sweep.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    meta = json.loads((piped["out"] / "sweep_meta.json").read_text())
+    meta["config"]["levels"] = [level]
+    (g / "sweep_meta.json").write_text(json.dumps(meta))
+    return g
+
+
+def test_level_group_runs_on_its_levels_and_merges(piped, tmp_path):
+    """--set subset=grasp_easy: the experts are the full run's (sliced), data/policies/sweep in group_1/; the
+    group's outputs merge with gears' into the full run's table."""
+    import shutil
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    shutil.copy(piped["run"] / "experts.npz", run_dir)
+    kp = kinetix.get_preset("tiny", ["subset=grasp_easy"])
+    assert ks.group_dir(kp) == "group_1" and ks.group_preset(kp).levels == ("grasp_easy",)
+    logs = []
+    did = kinetix.run(kp, run_dir, tmp_path / "out_g", ["data", "policies", "sweep"], log=logs.append)
+    assert did == {"experts": "resumed", "data": "collected", "policies": "trained", "sweep": "evaluated"}
+    g = run_dir / "group_1"
+    for name in ("data.json", "base.ckpt", "acnet.ckpt", "sweep.csv", "sweep_cells.jsonl"):
+        assert (g / name).exists() and not (run_dir / name).exists(), name
+    params, _, _, _ = checkpoint.load(g / "base.ckpt")
+    assert all(x.shape[0] == 1 for x in jax.tree.leaves(params))
+    # the group's data come from grasp_easy's expert: its demo success matches that expert's solve rate
+    demo = json.loads((g / "data.json").read_text())["report"]["demo_success"]
+    full_demo = json.loads((piped["run"] / "data.json").read_text())["report"]["demo_success"]
+    assert len(demo) == 1 and abs(demo[0] - full_demo[1]) < 0.2
+    rows = _csv(tmp_path / "out_g" / "sweep.csv")
+    assert {r["task"] for r in rows} == {"grasp_easy"} and len(rows) == len(_csv(piped["out"] / "sweep.csv")) // 2
+    assert "mean of 1 levels" in (tmp_path / "out_g" / "table.md").read_text()
+
+    merged = tmp_path / "merged"
+    full = kinetix.get_preset("tiny")
+    rep = checkpoint.load(run_dir / "experts.npz")[3]["report"]
+    assert kinetix.merge(full, [_group_out(piped, tmp_path, "gears"), tmp_path / "out_g"], merged, rep) == []
+    m = _csv(merged / "sweep.csv")
+    assert [r for r in m if r["task"] == "gears"] == [r for r in _csv(piped["out"] / "sweep.csv")
+                                                     if r["task"] == "gears"]
+    assert [r for r in m if r["task"] == "grasp_easy"] == rows
+    table = (merged / "table.md").read_text()
+    assert "mean of 2 levels" in table and "Incomplete" not in table and (merged / "success_vs_delay.png").exists()
+
+
+def test_merge_checks_its_groups(piped, tmp_path):
+    full = kinetix.get_preset("tiny")
+    gears = _group_out(piped, tmp_path, "gears")
+    # one group alone: every cell lacks grasp_easy, so the table has no level means and says so
+    missing = kinetix.merge(full, [gears], tmp_path / "m1")
+    assert len(missing) == len(kw.work_items(full))
+    table = (tmp_path / "m1" / "table.md").read_text()
+    assert "**Incomplete sweep**: 7 cells" in table and "| Naive Async" not in table
+    with pytest.raises(ValueError, match="two groups"):
+        kinetix.merge(full, [gears, gears], tmp_path / "m2")
+    with pytest.raises(ValueError, match="eval_envs"):
+        kinetix.merge(kinetix.get_preset("tiny", ["eval_envs=32"]), [gears], tmp_path / "m3")
+    with pytest.raises(ValueError, match="'gears', not one of"):
+        kinetix.merge(kinetix.get_preset("tiny", ["levels=grasp_easy"]), [gears], tmp_path / "m4")
+    with pytest.raises(FileNotFoundError, match="sweep_meta"):
+        kinetix.merge(full, [tmp_path], tmp_path / "m5")
+    with pytest.raises(ValueError, match="subset"):
+        kinetix.get_preset("tiny", ["subset=chain_lander"])
+
+
 def test_work_items_run_the_headline_first_and_bid_last():
     kp = kinetix.get_preset("tiny", ["schemes=bid,naive,sync,acnet", "delays=0,1,2", "grid=full"])
     items = kw.work_items(kp)

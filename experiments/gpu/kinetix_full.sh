@@ -1,14 +1,18 @@
 #!/usr/bin/env bash
-# GPU: the whole Kinetix benchmark (`--preset full`, every stage) started in the background so it can outlive
-# one 10-minute device call; follow it with experiments/gpu/watch.sh, which also brings the outputs back.
+# GPU: the Kinetix benchmark (`--preset full`, every stage) started in the background so it can outlive one
+# 10-minute device call; follow it with experiments/gpu/watch.sh, which also brings the outputs back.
 #   ACNET_COMMIT=$(git rev-parse --short HEAD) bash experiments/gpu/kinetix_full.sh [--set name=value ...]
+# A level group (data, policies and sweep on some levels, in one call; merge the groups with --merge):
+#   KX_OUT=runs/kinetix_g0 ... kinetix_full.sh --set subset=grasp_easy,hard_lunar_lander --deadline-s 440
 # (KX_PRESET=tiny for a dry run of the mechanics)
 source experiments/gpu/setup.sh
-mkdir -p runs/kinetix_out
+out=${KX_OUT:-runs/kinetix_out}
+mkdir -p "$out"
+rm -f runs/kinetix.rc
 # Resuming from a carried runs/kinetix/experts.npz: keep the committed record of the stage that made it.
-[ -f runs/kinetix/experts.npz ] && cp -n experiments/results/kinetix/stages.json runs/kinetix_out/ 2>/dev/null
+[ -f runs/kinetix/experts.npz ] && cp -n experiments/results/kinetix/stages.json "$out"/ 2>/dev/null
 export PYTHONUNBUFFERED=1 ACNET_COMMIT
-setsid nohup bash -c "python3 -m acnet_jax.kinetix --preset ${KX_PRESET:-full} --run-dir runs/kinetix --out runs/kinetix_out \
+setsid nohup bash -c "python3 -m acnet_jax.kinetix --preset ${KX_PRESET:-full} --run-dir runs/kinetix --out $out \
   --stage all --xla-cache runs/xla_cache $* > runs/kinetix.log 2>&1; echo \$? > runs/kinetix.rc" \
   < /dev/null > /dev/null 2>&1 &
-echo "started kinetix pipeline (pid $!)"
+echo "started kinetix pipeline (pid $!), outputs in $out"

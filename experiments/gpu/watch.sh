@@ -1,12 +1,16 @@
 #!/usr/bin/env bash
-# GPU: wait up to $1 seconds for the background Kinetix run (kinetix_full.sh) to finish, then copy its log and
-# outputs (experiments/results/kinetix layout) to $OUT as one tarball; the run dir's experts.npz too.
+# GPU: wait up to $1 seconds for the background Kinetix run (kinetix_full.sh) to finish; its log and outputs
+# (KX_OUT, default runs/kinetix_out) go to $OUT as one tarball, refreshed every minute so a call cut short
+# still brings back the last snapshot; the run dir's experts.npz too.
 limit=${1:-540}; t=0
-while [ ! -f runs/kinetix.rc ] && [ $t -lt $limit ]; do sleep 10; t=$((t + 10)); done
+out=${KX_OUT:-runs/kinetix_out}
+snap() { cp runs/kinetix.log "$out"/kinetix.log 2>/dev/null; tar czf $OUT/kinetix_out.tgz -C "$(dirname "$out")" "$(basename "$out")"; }
+[ -f runs/kinetix/experts.npz ] && cp runs/kinetix/experts.npz $OUT/
+while [ ! -f runs/kinetix.rc ] && [ $t -lt $limit ]; do
+  sleep 10; t=$((t + 10)); [ $((t % 60)) -eq 0 ] && snap
+done
+snap
 grep -v -i "warn" runs/kinetix.log | tail -n ${TAIL:-25}
 [ -f runs/kinetix.rc ] && echo "pipeline finished rc=$(cat runs/kinetix.rc)" || echo "pipeline still running after ${t}s"
-cp runs/kinetix.log runs/kinetix_out/kinetix.log 2>/dev/null
-tar czf $OUT/kinetix_out.tgz -C runs kinetix_out
-[ -f runs/kinetix/experts.npz ] && cp runs/kinetix/experts.npz $OUT/
 nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv,noheader
 ls -la $OUT
