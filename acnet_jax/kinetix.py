@@ -31,9 +31,9 @@ Budgets from throughput (`--preset probe` measures every rate below into stages.
             policy runs every e steps, so X_eval grows with e); cells per scheme: 24 (full grid) or 5
             (headline), sync 8 or 4
 plus the compile times (compile_s), overlapped where the code can. Measured on one H100 (experiments/results/
-kinetix*/): X_ppo 259k env-steps/s (24 runs x 512 envs; experts stage 288 s), X_data 222k (data 26 s), base
-policy ~37 vmapped steps/s at batch 512. Estimated from those, not yet measured end to end: `full` policies
-~8 min, then the sweep's own budget (sweep_budget_s).
+kinetix*/): X_ppo 259k env-steps/s (24 runs x 512 envs; experts stage 288 s), X_data 222k (data 26 s),
+policies 37 vmapped steps/s at batch 512 for base and Training-time RTC, 26 for ACNet (K = 4): ~7.3 min for
+12 levels (ACNet partly extrapolated). The sweep's rate is not measured yet (sweep_budget_s bounds it).
 """
 from __future__ import annotations
 

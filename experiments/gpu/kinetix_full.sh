@@ -9,6 +9,7 @@ source experiments/gpu/setup.sh
 out=${KX_OUT:-runs/kinetix_out}
 mkdir -p "$out"
 rm -f runs/kinetix.rc
+[ -f runs/xla_cache.tgz ] && [ ! -d runs/xla_cache ] && tar xzf runs/xla_cache.tgz -C runs  # see watch.sh
 # Resuming from a carried runs/kinetix/experts.npz: keep the committed record of the stage that made it.
 [ -f runs/kinetix/experts.npz ] && cp -n experiments/results/kinetix/stages.json "$out"/ 2>/dev/null
 export PYTHONUNBUFFERED=1 ACNET_COMMIT

@@ -10,6 +10,9 @@ while [ ! -f runs/kinetix.rc ] && [ $t -lt $limit ]; do
   sleep 10; t=$((t + 10)); [ $((t % 60)) -eq 0 ] && snap
 done
 snap
+# The compilation cache, when small enough to travel: carry it back as runs/xla_cache.tgz to skip the compiles
+# on a fresh machine of the same GPU kind (kinetix_full.sh unpacks it).
+[ -d runs/xla_cache ] && [ "$(du -sm runs/xla_cache | cut -f1)" -le 15 ] && tar czf $OUT/xla_cache.tgz -C runs xla_cache
 grep -v -i "warn" runs/kinetix.log | tail -n ${TAIL:-25}
 [ -f runs/kinetix.rc ] && echo "pipeline finished rc=$(cat runs/kinetix.rc)" || echo "pipeline still running after ${t}s"
 nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv,noheader

@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# GPU: level group N (SIZE levels, default 4, in acnet_jax.kinetix_stages.LEVELS order): data, policies and
+# the sweep on those levels within one device call, outputs in runs/kinetix_gN (back as $OUT/kinetix_out.tgz).
+#   carry [".whl", "runs/kinetix/experts.npz"];  ACNET_COMMIT=<commit> bash experiments/gpu/kinetix_group.sh N [DEADLINE_S] [SIZE]
+# Rerun the same command on the same (warm) machine to resume a group whose sweep hit the deadline: the
+# policies and finished cells are in runs/kinetix/group_*/ and the compiles in runs/xla_cache (groups of one
+# size share every program, so a second group on a warm machine compiles nothing).
+# Then, here: python -m acnet_jax.kinetix --out experiments/results/kinetix --merge <the groups' out dirs>
+source experiments/gpu/setup.sh
+n=${1:?group index}; deadline=${2:-470}; size=${3:-4}
+export KX_OUT=runs/kinetix_g$n
+subset=$(python3 -c "from acnet_jax.kinetix_stages import LEVELS; print(','.join(LEVELS[$size * $n: $size * ($n + 1)]))")
+[ -n "$subset" ] || { echo "group $n of size $size is past the last level"; exit 1; }
+bash experiments/gpu/kinetix_full.sh --set subset=$subset --deadline-s $deadline && bash experiments/gpu/watch.sh $((deadline + 85))
