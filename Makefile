@@ -17,9 +17,10 @@ $(STAMP): requirements.lock pyproject.toml
 
 install: $(STAMP)
 
-## The README's test command.
+## The README's test command. Two workers, one test file each at a time (module fixtures stay whole): the
+## Kinetix pipeline file (~7 min on 2 cores) runs beside the rest.
 test: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 ## Base policy, Training-time RTC and ACNet with equal exposure (resumable; checkpoints in $(RUN_DIR)).
 train: install

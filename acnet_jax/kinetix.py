@@ -424,6 +424,7 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                 if deadline_s:
                     left = max(1e-9, deadline_s - (time.perf_counter() - t_call))
                     budget = min(budget, left) if budget else left
+                    log(f"[sweep] --deadline-s {deadline_s:.0f}: {left:.0f}s of it left for new cells")
                 rows, timing = kw.run_sweep(dataclasses.replace(kg, sweep_budget_s=budget), env, g_levels, run_obj,
                                             k_sweep, dict(done), on_cell, log)
                 bench = kw.env_only_rate(prog.result()) if prog else None

@@ -5,11 +5,11 @@
 limit=${1:-540}; t=0
 out=${KX_OUT:-runs/kinetix_out}
 snap() { cp runs/kinetix.log "$out"/kinetix.log 2>/dev/null; tar czf $OUT/kinetix_out.tgz -C "$(dirname "$out")" "$(basename "$out")"; }
-[ -f runs/kinetix/experts.npz ] && cp runs/kinetix/experts.npz $OUT/
 while [ ! -f runs/kinetix.rc ] && [ $t -lt $limit ]; do
   sleep 10; t=$((t + 10)); [ $((t % 60)) -eq 0 ] && snap
 done
 snap
+[ -f runs/kinetix/experts.npz ] && cp runs/kinetix/experts.npz $OUT/
 # The compilation cache, when small enough to travel: carry it back as runs/xla_cache.tgz to skip the compiles
 # on a fresh machine of the same GPU kind (kinetix_full.sh unpacks it).
 [ -d runs/xla_cache ] && [ "$(du -sm runs/xla_cache | cut -f1)" -le 15 ] && tar czf $OUT/xla_cache.tgz -C runs xla_cache
