@@ -130,8 +130,7 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | Non
     missing: (scheme, e, d) cells not evaluated (a sweep cut by its time budget); they show as "–".
     """
     delays = sorted(kp.delays)
-    gone = set(map(tuple, missing))
-    head = kw.level_mean_rows([r for r in rows if _cell(r) not in gone], lambda d: max(1, d))
+    head = kw.level_mean_rows(_complete(rows, missing), lambda d: max(1, d))
     names = ks.level_names(kp)
     out = [f"# Kinetix: success at the first episode end, mean of {len(names)} levels",
            "", f"H = {kp.horizon}, {kp.flow_steps} Euler steps, e = max(1, d), {kp.eval_envs} episodes per level "
@@ -175,8 +174,7 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | Non
     es = sorted({r["e"] for r in rows})
     if len(es) > len({max(1, d) for d in delays}):
         out += ["", "## Full grid: mean success over levels, rows d, columns e", ""]
-        grid = {(r["scheme"], r["d"], r["e"]): r["success"]
-                for r in kw.level_mean_rows([r for r in rows if _cell(r) not in gone])}
+        grid = {(r["scheme"], r["d"], r["e"]): r["success"] for r in kw.level_mean_rows(_complete(rows, missing))}
         for s in schemes:
             out += [f"**{plots.LABEL.get(s, s)}**", "", "| d \\ e | " + " | ".join(map(str, es)) + " |",
                     "|" + "---|" * (len(es) + 1)]
@@ -193,8 +191,10 @@ def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, experts: dict | None
     (out / "table.md").write_text(table_md(kp, rows, pct, experts, missing))
     if not plot:
         return
-    gone = set(map(tuple, missing))
-    head = kw.level_mean_rows([r for r in rows if _cell(r) not in gone], lambda d: max(1, d))
+    head = kw.level_mean_rows(_complete(rows, missing), lambda d: max(1, d))
+    if not head:  # no headline cell complete on every level: no curve to draw (and no stale one left)
+        (out / "success_vs_delay.png").unlink(missing_ok=True)
+        return
     plots.success_vs_delay(head, out / "success_vs_delay.png",
                            f"Kinetix ({len(kp.levels)} levels): success vs delay, H={kp.horizon}, e=max(1,d)")
 
@@ -202,6 +202,12 @@ def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, experts: dict | None
 def _cell(r: dict) -> tuple[str, int, int]:
     """The (scheme, e, d) work item a csv row came from (sync's rows repeat its d = 0 cell over d)."""
     return r["scheme"], r["e"], 0 if r["scheme"] == "sync" else r["d"]
+
+
+def _complete(rows: list[dict], missing) -> list[dict]:
+    """The rows of cells not in `missing`: only those enter level means (a merged cell may lack levels)."""
+    gone = set(map(tuple, missing))
+    return [r for r in rows if _cell(r) not in gone]
 
 
 def merge(kp: KinetixPreset, group_outs, out_dir, experts_report: dict | None = None, log=print) -> list:
@@ -394,6 +400,7 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
         if csv_path.exists():
             _check_json_config(meta_path, cfg)
             rows, missing = _read_sweep_csv(csv_path), []
+            (out / "sweep_meta.json").write_text(meta_path.read_text())
             did["sweep"] = "resumed"
         else:
             done = {}
@@ -414,6 +421,8 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                 write_sweep_outputs(kg, [r for rs in done.values() for r in rs], pct, ex_report, out,
                                     missing=[c for c in kw.work_items(kg) if c not in done], plot=False)
 
+            # what --merge reads, there from the start (a call cut mid-sweep still leaves a mergeable out dir)
+            (out / "sweep_meta.json").write_text(json.dumps({"config": cfg, "complete": False, "pct": pct}, indent=2))
             t = time.perf_counter()
             n_before = len(done)
             with concurrent.futures.ThreadPoolExecutor(1) as pool:

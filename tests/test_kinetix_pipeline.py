@@ -228,6 +228,7 @@ def test_merge_checks_its_groups(piped, tmp_path):
     assert len(missing) == len(kw.work_items(full))
     table = (tmp_path / "m1" / "table.md").read_text()
     assert "**Incomplete sweep**: 7 cells" in table and "| Naive Async" not in table
+    assert not (tmp_path / "m1" / "success_vs_delay.png").exists()
     with pytest.raises(ValueError, match="two groups"):
         kinetix.merge(full, [gears, gears], tmp_path / "m2")
     with pytest.raises(ValueError, match="eval_envs"):
