@@ -6,6 +6,10 @@
 #   KX_OUT=runs/kinetix_g0 ... kinetix_full.sh --set subset=grasp_easy,hard_lunar_lander --deadline-s 440
 # (KX_PRESET=tiny for a dry run of the mechanics)
 source experiments/gpu/setup.sh
+# One pipeline at a time: a call repeated while the last one still runs only watches it.
+if [ -f runs/kinetix.pid ] && kill -0 "$(cat runs/kinetix.pid)" 2>/dev/null; then
+  echo "kinetix pipeline already running (pid $(cat runs/kinetix.pid)): not starting another"; exit 0
+fi
 out=${KX_OUT:-runs/kinetix_out}
 mkdir -p "$out"
 rm -f runs/kinetix.rc
@@ -16,4 +20,5 @@ export PYTHONUNBUFFERED=1 ACNET_COMMIT
 setsid nohup bash -c "python3 -m acnet_jax.kinetix --preset ${KX_PRESET:-full} --run-dir runs/kinetix --out $out \
   --stage all --xla-cache runs/xla_cache $* > runs/kinetix.log 2>&1; echo \$? > runs/kinetix.rc" \
   < /dev/null > /dev/null 2>&1 &
+echo $! > runs/kinetix.pid
 echo "started kinetix pipeline (pid $!), outputs in $out"

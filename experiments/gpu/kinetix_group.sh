@@ -11,4 +11,6 @@ n=${1:?group index}; deadline=${2:-470}; size=${3:-4}
 export KX_OUT=runs/kinetix_g$n
 subset=$(python3 -c "from acnet_jax.kinetix_stages import LEVELS; print(','.join(LEVELS[$size * $n: $size * ($n + 1)]))")
 [ -n "$subset" ] || { echo "group $n of size $size is past the last level"; exit 1; }
-bash experiments/gpu/kinetix_full.sh --set subset=$subset --deadline-s $deadline && bash experiments/gpu/watch.sh $((deadline + 85))
+# WATCH_S < the run's length returns early with a snapshot (a machine taken back mid-call returns nothing);
+# follow with `KX_OUT=runs/kinetix_gN bash experiments/gpu/watch.sh S` calls within the 30 s idle window.
+bash experiments/gpu/kinetix_full.sh --set subset=$subset --deadline-s $deadline && bash experiments/gpu/watch.sh ${WATCH_S:-$((deadline + 85))}
