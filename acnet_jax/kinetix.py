@@ -397,6 +397,11 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
         cfg = kg.stage_config("sweep")
         pct = {s: sweep.trainable_pct(s, run_obj) for s in kg.schemes}
         ex_report = group_experts()[1] if exp_path.exists() else None
+
+        def put_meta(text: str):  # run dir (resume state) and out dir (what --merge reads)
+            meta_path.write_text(text)
+            (out / "sweep_meta.json").write_text(text)
+
         if csv_path.exists():
             _check_json_config(meta_path, cfg)
             rows, missing = _read_sweep_csv(csv_path), []
@@ -421,8 +426,8 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                 write_sweep_outputs(kg, [r for rs in done.values() for r in rs], pct, ex_report, out,
                                     missing=[c for c in kw.work_items(kg) if c not in done], plot=False)
 
-            # what --merge reads, there from the start (a call cut mid-sweep still leaves a mergeable out dir)
-            (out / "sweep_meta.json").write_text(json.dumps({"config": cfg, "complete": False, "pct": pct}, indent=2))
+            # there from the start: a call cut mid-sweep still leaves a mergeable out dir
+            put_meta(json.dumps({"config": cfg, "complete": False, "pct": pct}, indent=2))
             t = time.perf_counter()
             n_before = len(done)
             with concurrent.futures.ThreadPoolExecutor(1) as pool:
@@ -444,9 +449,7 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
             complete = not missing
             if complete:
                 sweep.write_csv(rows, csv_path)
-            meta = json.dumps({"config": cfg, "complete": complete, "timing": timing, "pct": pct}, indent=2)
-            meta_path.write_text(meta)
-            (out / "sweep_meta.json").write_text(meta)  # beside the outputs: what --merge reads
+            put_meta(json.dumps({"config": cfg, "complete": complete, "timing": timing, "pct": pct}, indent=2))
             book.record("sweep", time.perf_counter() - t, compile_s=timing["compile_s"], run_s=timing["run_s"],
                         env_steps=timing["env_steps"], async_eval_env_steps_per_s=timing["env_steps_per_s"],
                         env_only_env_steps_per_s=bench and bench["env_steps_per_s"], env_only=bench,

@@ -34,9 +34,9 @@ def sweep_grid(kp: KinetixPreset) -> dict[int, list[int]]:
     return {e: sorted(ds) for e, ds in sorted(grid.items())}
 
 
-def branches(kp: KinetixPreset) -> list[str]:
-    """The schemes compiled into each program (sync runs as naive at d = 0)."""
-    names = ["naive" if s == "sync" else s for s in kp.schemes]
+def branches(kp: KinetixPreset, scheme_names=None) -> list[str]:
+    """The schemes compiled into a program for these schemes (default kp.schemes; sync runs as naive at d = 0)."""
+    names = ["naive" if s == "sync" else s for s in (kp.schemes if scheme_names is None else scheme_names)]
     firsts = [schemes.FIRST_CHUNK.get(s, s) for s in names]
     return list(dict.fromkeys(names + firsts))
 
@@ -151,8 +151,7 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
     group = {}
     for s in kp.schemes:
         group.setdefault(episodes(kp, s), []).append(s)
-    bnames = {n: list(dict.fromkeys([branch[s] for s in ss] + [schemes.FIRST_CHUNK.get(branch[s], branch[s])
-                                                              for s in ss])) for n, ss in group.items()}
+    bnames = {n: branches(kp, ss) for n, ss in group.items()}
     params = {s: _scheme_params(run, s) for s in kp.schemes}
     i32 = jnp.int32
 

@@ -41,15 +41,16 @@ def run_config(p: Preset, cfg: ModelConfig) -> dict:
 
 def provenance() -> dict:
     """Commit, device and versions, written beside every result."""
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                check=False).stdout.strip() or "unknown"
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                                    capture_output=True, text=True, check=False).stdout.strip())
-    except OSError:
-        commit, dirty = "unknown", False
     if os.environ.get("ACNET_COMMIT"):  # a copy whose .git is not this tree's (the GPU machine): the launcher knows
         commit, dirty = os.environ["ACNET_COMMIT"], False
+    else:
+        try:
+            commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                    check=False).stdout.strip() or "unknown"
+            dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                        capture_output=True, text=True, check=False).stdout.strip())
+        except OSError:
+            commit, dirty = "unknown", False
     dev = jax.devices()[0]
     return {"commit": commit + ("+dirty" if dirty else ""), "device": f"{dev.platform}:{dev.device_kind}",
             "num_devices": jax.device_count(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
