@@ -20,6 +20,7 @@ import concurrent.futures
 import dataclasses
 import os
 import time
+import zlib
 from dataclasses import dataclass, field
 
 import jax
@@ -150,6 +151,16 @@ def slice_experts(experts: dict, report: dict, idx: list[int]) -> tuple[dict, di
     ex = {"actor": jax.tree.map(lambda x: x[np.asarray(idx)], experts["actor"]), "n_kept": experts["n_kept"][idx]}
     per_level = ("levels", "solve", "random_solve", "kept", "mixture_solve", "final_train_success")
     return ex, {k: ([v[i] for i in idx] if k in per_level else v) for k, v in report.items()}
+
+
+def level_keys(key, kp: KinetixPreset):
+    """One key per level of kp (padded and sharded): fold_in(key, CRC32 of the level as named in `levels`).
+
+    Keyed by the level, not by its place in the run, so a level draws the same random numbers (data, policy
+    init and batches, sweep episodes) in a level group as in the run of all levels.
+    """
+    ids = jnp.asarray([zlib.crc32(lv.encode()) & 0x7FFFFFFF for lv in kp.levels], jnp.int32)
+    return shard_leading(jax.vmap(jax.random.fold_in, (None, 0))(key, ids), padded(len(kp.levels)))
 
 
 def level_names(kp: KinetixPreset) -> list[str]:
@@ -383,7 +394,7 @@ def collect_data(kp: KinetixPreset, env, levels, experts: dict, key, log=print):
     actors = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), experts["actor"])
     args = shard_leading((levels, actors, jnp.asarray(experts["n_kept"])), Lp)
     fn = jax.vmap(lambda lv, a, nk, k: _collect_level(env, kp, lv, a, nk, k))
-    keys = [shard_leading(jax.random.split(k, L), Lp) for k in jax.random.split(key, calls)]
+    keys = [level_keys(k, kp) for k in jax.random.split(key, calls)]
     log(f"[data] {L} levels x {n:,} transitions ({calls} calls of {kp.demo_envs} envs x {kp.max_steps} steps); "
         f"compiling...")
     collect, t_compile = _timed_compile(fn, *args, keys[0])
@@ -437,14 +448,14 @@ def _vmapped_epoch(loss_fn, tcfg: TrainConfig):
                    out_shardings=level_sharding())
 
 
-def _stacked_epochs(name, ep, trainable, opt, frozen, ds, key, epochs, tcfg: TrainConfig, n_levels, log):
+def _stacked_epochs(name, ep, trainable, opt, frozen, ds, key, epochs, tcfg: TrainConfig, kp: KinetixPreset, log):
     """train.run_epochs over a vmapped epoch `ep`; history = level means plus the last epoch per level."""
-    lp = ds.obs.shape[0]
+    n_levels = len(kp.levels)
     per_level, seconds = [], []
 
     def epoch(tr, op, fr, d, k):
         t = time.perf_counter()
-        tr, op, m = ep(tr, op, fr, d, jax.random.split(k, lp))
+        tr, op, m = ep(tr, op, fr, d, level_keys(k, kp))
         per_level.append(jax.tree.map(lambda x: np.asarray(x)[:n_levels].tolist(), m))
         seconds.append(time.perf_counter() - t)  # the first includes the compile
         return tr, op, jax.tree.map(lambda x: jnp.mean(x[:n_levels]), m)
@@ -505,9 +516,6 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
         out[name], info[name] = params, extra
         return params
 
-    def init_keys(k):
-        return shard_leading(jax.random.split(k, L), padded(L))
-
     def fz(stats, m=None):
         return {"stats": stats, "model": {} if m is None else m}
 
@@ -520,9 +528,9 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
 
     def do_base24(ds, stats):
         params = jax.jit(jax.vmap(lambda k: model.init(k, cfg)), out_shardings=level_sharding())(
-            init_keys(jax.random.fold_in(k24, 0)))
+            level_keys(jax.random.fold_in(k24, 0), kp))
         params, opt, h = _stacked_epochs("base", base_ep(), params,
-                                         _opt_init(params), fz(stats), ds, k24, tc.base_epochs, tc, L, log)
+                                         _opt_init(params), fz(stats), ds, k24, tc.base_epochs, tc, kp, log)
         return {"params": params, "opt": pipeline._opt_to_dict(opt)}, h
 
     def stacked(tree):  # a loaded checkpoint holds the L real levels: pad and shard like the data
@@ -533,23 +541,23 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
     def do_base(ds, stats):
         params, _, h = _stacked_epochs("base+", base_ep(), b24["params"],
                                        pipeline._opt_from_dict(b24["opt"]), fz(stats), ds, kb, tc.extra_epochs,
-                                       tc, L, log)
+                                       tc, kp, log)
         return {"params": params}, h
 
     def do_trtc(ds, stats):
         ep = _vmapped_epoch(train.training_rtc_loss_fn(cfg, p.flow, tc), tc)
         params, _, h = _stacked_epochs("training_rtc", ep, b24["params"], _opt_init(b24["params"]),
-                                       fz(stats), ds, kr, tc.extra_epochs, tc, L, log)
+                                       fz(stats), ds, kr, tc.extra_epochs, tc, kp, log)
         return {"params": params}, h
 
     def do_acnet(ds, stats):
         frozen, head = acnet_lib.split(b24["params"])
         init = jax.vmap(lambda k, pool: acnet_lib.init(k, cfg, p.acnet, pool))
         tr = {"pool": head["pool"], "acnet": jax.jit(init, out_shardings=level_sharding())(
-            init_keys(jax.random.fold_in(ka, 0)), head["pool"])}
+            level_keys(jax.random.fold_in(ka, 0), kp), head["pool"])}
         ep = _vmapped_epoch(train.acnet_loss_fn(cfg, p.acnet, p.flow, tc), tc)
         tr, _, h = _stacked_epochs("acnet", ep, tr, _opt_init(tr), fz(stats, frozen), ds, ka,
-                                   tc.extra_epochs, tc, L, log)
+                                   tc.extra_epochs, tc, kp, log)
         return {"trainable": tr}, h
 
     base = stacked(stage("base", do_base))["params"]

@@ -21,7 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from acnet_jax import deploy, pipeline, rollout, schemes, sweep
-from acnet_jax.kinetix_stages import ACT_HI, ACT_LO, KinetixPreset, level_names, padded, shard_leading
+from acnet_jax.kinetix_stages import (ACT_HI, ACT_LO, KinetixPreset, level_keys, level_names, padded,
+                                     shard_leading)
 
 
 def sweep_grid(kp: KinetixPreset) -> dict[int, list[int]]:
@@ -136,7 +137,7 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
     each finished cell so the caller can persist it. With kp.sweep_budget_s > 0 no new cell starts once that
     many seconds have passed: timing["missing"] lists the cells left (a later call resumes them). Random
     numbers are shared per d across schemes and e (paired comparison; BID's fewer episodes are the first of
-    them); levels get distinct streams.
+    them); each level's stream is its own (kinetix_stages.level_keys: the same in a level group).
     """
     L, names = len(kp.levels), level_names(kp)
     lp = padded(L)
@@ -144,8 +145,8 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
     done_cells = dict(done_cells or {})
     todo = [c for c in work_items(kp) if c not in done_cells]
     n_max = max(episodes(kp, s) for s in kp.schemes)
-    keys = {d: shard_leading(jax.random.split(jax.random.fold_in(key, d), L * n_max).reshape(L, -1), lp)
-            for d in set(kp.delays) | {0}}
+    keys = {d: shard_leading(jax.vmap(lambda k: jax.random.split(k, n_max))(
+        level_keys(jax.random.fold_in(key, d), kp)), lp) for d in set(kp.delays) | {0}}
     branch = {s: "naive" if s == "sync" else s for s in kp.schemes}
     # One program per (e, episode count); it holds the branches of the schemes run at that count.
     group = {}

@@ -206,6 +206,8 @@ def test_level_group_runs_on_its_levels_and_merges(piped, tmp_path):
     assert len(demo) == 1 and abs(demo[0] - full_demo[1]) < 0.2
     rows = _csv(tmp_path / "out_g" / "sweep.csv")
     assert {r["task"] for r in rows} == {"grasp_easy"} and len(rows) == len(_csv(piped["out"] / "sweep.csv")) // 2
+    # random streams are keyed by level (ks.level_keys): the group reproduces the full run's grasp_easy rows
+    assert rows == [r for r in _csv(piped["out"] / "sweep.csv") if r["task"] == "grasp_easy"]
     assert "mean of 1 levels" in (tmp_path / "out_g" / "table.md").read_text()
 
     merged = tmp_path / "merged"
