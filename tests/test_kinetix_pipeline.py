@@ -207,7 +207,14 @@ def test_level_group_runs_on_its_levels_and_merges(piped, tmp_path):
     rows = _csv(tmp_path / "out_g" / "sweep.csv")
     assert {r["task"] for r in rows} == {"grasp_easy"} and len(rows) == len(_csv(piped["out"] / "sweep.csv")) // 2
     # random streams are keyed by level (ks.level_keys): the group reproduces the full run's grasp_easy rows
-    assert rows == [r for r in _csv(piped["out"] / "sweep.csv") if r["task"] == "grasp_easy"]
+    # up to float rounding (1 vmapped level against 2 compiles differently; measured: one jerk off by 1e-4)
+    full_rows = [r for r in _csv(piped["out"] / "sweep.csv") if r["task"] == "grasp_easy"]
+    cell = lambda r: (r["scheme"], r["d"], r["e"], r["episodes"])  # noqa: E731
+    assert [cell(r) for r in rows] == [cell(r) for r in full_rows]
+    for r, f in zip(rows, full_rows):
+        assert abs(float(r["success"]) - float(f["success"])) <= 1 / int(r["episodes"]) + 1e-9, (r, f)
+        for k in ("jerk", "handoff_jump", "mean_length"):
+            assert float(r[k]) == pytest.approx(float(f[k]), rel=1e-3, abs=1e-3), (k, r, f)
     assert "mean of 1 levels" in (tmp_path / "out_g" / "table.md").read_text()
 
     merged = tmp_path / "merged"

@@ -8,8 +8,10 @@
 # Then, here: python -m acnet_jax.kinetix --out experiments/results/kinetix --merge <the groups' out dirs>
 source experiments/gpu/setup.sh
 n=${1:?group index}; deadline=${2:-470}; size=${3:-4}
-export KX_OUT=runs/kinetix_g$n
-subset=$(python3 -c "from acnet_jax.kinetix_stages import LEVELS; print(','.join(LEVELS[$size * $n: $size * ($n + 1)]))")
+export KX_OUT=${KX_OUT:-runs/kinetix_g$n}
+# KX_SUBSET=a,b names the levels instead (groups of mixed sizes: a level's random numbers do not depend on its
+# group, kinetix_stages.level_keys)
+subset=${KX_SUBSET:-$(python3 -c "from acnet_jax.kinetix_stages import LEVELS; print(','.join(LEVELS[$size * $n: $size * ($n + 1)]))")}
 [ -n "$subset" ] || { echo "group $n of size $size is past the last level"; exit 1; }
 # WATCH_S < the run's length returns early with a snapshot (a machine taken back mid-call returns nothing);
 # follow with `KX_OUT=runs/kinetix_gN bash experiments/gpu/watch.sh S` calls within the 30 s idle window.
