@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # GPU: level group N (SIZE levels, default 4, in acnet_jax.kinetix_stages.LEVELS order): data, policies and
 # the sweep on those levels within one device call, outputs in runs/kinetix_gN (back as $OUT/kinetix_out.tgz).
-#   carry [".whl", "runs/kinetix/experts.npz"];  ACNET_COMMIT=<commit> bash experiments/gpu/kinetix_group.sh N [DEADLINE_S] [SIZE]
+#   carry [".whl", "runs/kinetix/experts.npz"] (+ "runs/xla_cache.tgz" when one came back);  ACNET_COMMIT=<commit> bash experiments/gpu/kinetix_group.sh N [DEADLINE_S] [SIZE]
 # Rerun the same command on the same (warm) machine to resume a group whose sweep hit the deadline: the
 # policies and finished cells are in runs/kinetix/group_*/ and the compiles in runs/xla_cache (groups of one
 # size share every program, so a second group on a warm machine compiles nothing).

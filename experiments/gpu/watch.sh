@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # GPU: wait up to $1 seconds for the background Kinetix run (kinetix_full.sh) to finish; its log and outputs
 # (KX_OUT, default runs/kinetix_out) go to $OUT as one tarball, refreshed every minute so a call cut short
-# still brings back the last snapshot; the run dir's experts.npz too.
+# still brings back the last snapshot; the run dir's experts.npz too when the run made it.
 limit=${1:-540}; t=0
 out=${KX_OUT:-runs/kinetix_out}
 snap() { cp runs/kinetix.log "$out"/kinetix.log 2>/dev/null; tar czf $OUT/kinetix_out.tgz -C "$(dirname "$out")" "$(basename "$out")"; }
@@ -9,7 +9,8 @@ while [ ! -f runs/kinetix.rc ] && [ $t -lt $limit ]; do
   sleep 10; t=$((t + 10)); [ $((t % 60)) -eq 0 ] && snap
 done
 snap
-[ -f runs/kinetix/experts.npz ] && cp runs/kinetix/experts.npz $OUT/
+# experts.npz only when this run made it (a carried one is already at home; 11 MB of the 64 MiB back)
+[ runs/kinetix/experts.npz -nt runs/kinetix.pid ] && cp runs/kinetix/experts.npz $OUT/
 # The compilation cache, when small enough to travel: carry it back as runs/xla_cache.tgz to skip the compiles
 # on a fresh machine of the same GPU kind (kinetix_full.sh unpacks it).
 [ -d runs/xla_cache ] && [ "$(du -sm runs/xla_cache | cut -f1)" -le 15 ] && tar czf $OUT/xla_cache.tgz -C runs xla_cache
