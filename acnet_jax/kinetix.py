@@ -33,7 +33,9 @@ Budgets from throughput (`--preset probe` measures every rate below into stages.
 plus the compile times (compile_s), overlapped where the code can. Measured on one H100 (experiments/results/
 kinetix*/): X_ppo 259k env-steps/s (24 runs x 512 envs; experts stage 288 s), X_data 222k (data 26 s),
 policies 37 vmapped steps/s at batch 512 for base and Training-time RTC, 26 for ACNet (K = 4): ~7.3 min for
-12 levels (ACNet partly extrapolated). The sweep's rate is not measured yet (sweep_budget_s bounds it).
+12 levels (ACNet partly extrapolated); a 4-level group: policies 3.6 min, X_eval 80-110k env-steps/s (2048
+envs, e = 1..4; RTC's VJP: 44-85k), env-only 137k, so 5-12 s per cell: the full grid does not fit the ~25 min
+for 12 levels (sweep_budget_s bounds it; headline cells run first).
 """
 from __future__ import annotations
 
@@ -134,18 +136,21 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | Non
     names = ks.level_names(kp)
     out = [f"# Kinetix: success at the first episode end, mean of {len(names)} levels",
            "", f"H = {kp.horizon}, {kp.flow_steps} Euler steps, e = max(1, d), {kp.eval_envs} episodes per level "
-           f"per cell (BID {kp.bid_eval_envs}). Each cell: ours (paper Table I). Params: share trained after the "
-           f"base policy.", ""]
+           f"per cell (BID {kp.bid_eval_envs}). Each cell: ours (paper Table I). Jerk, Handoff: mean over d > 0 "
+           f"of the level-mean jerk and chunk-handoff jump (acnet_jax.metrics; the paper reports success only). "
+           f"Params: share trained after the base policy.", ""]
     if missing:
         head_missing = [c for c in missing if c[1] == max(1, c[2]) and c[0] != "sync"]
         out += [f"**Incomplete sweep**: {len(missing)} cells not evaluated (time budget), {len(head_missing)} of "
                 f"them in this table: " + (", ".join(f"{s} d={d}" for s, e, d in head_missing) or "none") + ". "
                 f"An average over d > 0 with a missing d is marked *.", ""]
-    out += ["| Method | " + " | ".join(f"d={d}" for d in delays) + " | Avg (d>0) | Params (%) |",
-            "|" + "---|" * (len(delays) + 3)]
+    out += ["| Method | " + " | ".join(f"d={d}" for d in delays) + " | Avg (d>0) | Jerk | Handoff | Params (%) |",
+            "|" + "---|" * (len(delays) + 5)]
     schemes = [s for s in kp.schemes if any(r["scheme"] == s for r in head)]
     for s in schemes:
         by_d = {r["d"]: r["success"] for r in head if r["scheme"] == s}
+        smooth = [(r["jerk"], r["handoff_jump"]) for r in head if r["scheme"] == s and r["d"] > 0]
+        jerk, hand = (f"{v:.3f}" for v in np.mean(smooth, 0)) if smooth else ("–", "–")
         paper = PAPER.get(s)
         cell = lambda v, i: f"{v:.3f}" + (f" ({paper[i]:.2f})" if paper and i is not None else "")  # noqa: E731
         cells = [cell(by_d[d], d if d <= 4 else None) if d in by_d else "–" for d in delays]
@@ -154,7 +159,7 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | Non
         if pos and len(pos) < sum(d > 0 for d in delays):
             avg += "*"
         p_pct = f"{pct.get(s, 0):.1f}" + (f" (~{PAPER_ACNET_PCT})" if s == "acnet" else "")
-        out.append(f"| {plots.LABEL.get(s, s)} | " + " | ".join(cells) + f" | {avg} | {p_pct} |")
+        out.append(f"| {plots.LABEL.get(s, s)} | " + " | ".join(cells) + f" | {avg} | {jerk} | {hand} | {p_pct} |")
     if experts:
         solve = {n: max(v) for n, v in zip(names, experts["solve"])}
         flagged = [n for n in names if solve[n] < kp.flag_solve]
@@ -473,8 +478,9 @@ def main(argv=None) -> None:
     ap.add_argument("--deadline-s", type=float, default=0.0, metavar="S",
                     help="no new sweep cell after S seconds since the command started (a fixed-length device call)")
     ap.add_argument("--merge", nargs="+", default=None, metavar="GROUP_OUT",
-                    help="instead of running: one table from level groups' --out dirs (runs with --set subset=...); "
-                         "the expert solve rates come from --run-dir's experts.npz when present")
+                    help="instead of running: one table from level groups' --out dirs (runs with --set subset=...) "
+                         "over the preset's levels, or over --set subset=... when given; the expert solve rates "
+                         "come from --run-dir's experts.npz when present")
     ap.add_argument("--xla-cache", default=None, metavar="DIR",
                     help="persistent XLA compilation cache (a rerun, e.g. after a time-out, skips its compiles)")
     args = ap.parse_args(argv)
@@ -487,7 +493,9 @@ def main(argv=None) -> None:
         exp_path = pathlib.Path(args.run_dir) / "experts.npz"
         rep = checkpoint.load(exp_path, expected_config=kp.stage_config("experts"))[3]["report"] \
             if exp_path.exists() else None
-        missing = merge(kp, args.merge, args.out, rep)
+        if rep is not None and kp.subset:  # a table over the subset's levels (e.g. one group's, re-rendered)
+            rep = ks.slice_report(rep, ks.group_index(kp))
+        missing = merge(ks.group_preset(kp), args.merge, args.out, rep)
         print(json.dumps({"merged": len(args.merge), "missing_cells": len(missing)}))
         return
     did = run(kp, args.run_dir, args.out, parse_stages(args.stage), args.force,

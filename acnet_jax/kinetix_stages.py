@@ -149,8 +149,13 @@ def group_dir(kp: KinetixPreset) -> str:
 def slice_experts(experts: dict, report: dict, idx: list[int]) -> tuple[dict, dict]:
     """The experts and their report restricted to the levels at positions idx (a level group)."""
     ex = {"actor": jax.tree.map(lambda x: x[np.asarray(idx)], experts["actor"]), "n_kept": experts["n_kept"][idx]}
+    return ex, slice_report(report, idx)
+
+
+def slice_report(report: dict, idx: list[int]) -> dict:
+    """The experts' report (solve rates etc.) restricted to the levels at positions idx."""
     per_level = ("levels", "solve", "random_solve", "kept", "mixture_solve", "final_train_success")
-    return ex, {k: ([v[i] for i in idx] if k in per_level else v) for k, v in report.items()}
+    return {k: ([v[i] for i in idx] if k in per_level else v) for k, v in report.items()}
 
 
 def level_keys(key, kp: KinetixPreset):

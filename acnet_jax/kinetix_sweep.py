@@ -14,6 +14,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import math
+import threading
 import time
 
 import jax
@@ -23,6 +24,10 @@ import numpy as np
 from acnet_jax import deploy, pipeline, rollout, schemes, sweep
 from acnet_jax.kinetix_stages import (ACT_HI, ACT_LO, KinetixPreset, level_keys, level_names, padded,
                                      shard_leading)
+
+
+# Held while a program is traced and lowered (Python, under the GIL); XLA's compile runs outside it.
+LOWER_LOCK = threading.Lock()
 
 
 def sweep_grid(kp: KinetixPreset) -> dict[int, list[int]]:
@@ -91,7 +96,9 @@ def compile_env_only(env, levels, n_envs: int, steps: int, key) -> dict:
 
     keys = shard_leading(jax.random.split(key, lp), lp)
     t = time.perf_counter()
-    fn = jax.jit(jax.vmap(one)).lower(levels, keys).compile()
+    with LOWER_LOCK:  # not beside the sweep's lowerings (see run_sweep)
+        lowered = jax.jit(jax.vmap(one)).lower(levels, keys)
+    fn = lowered.compile()
     # Every step is computed, also after an episode's end (the state is frozen by a select), as in the sweep.
     return {"fn": fn, "args": (levels, keys), "compile_s": time.perf_counter() - t,
             "env_steps": lp * n_envs * steps, "envs": lp * n_envs}
@@ -156,11 +163,17 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
     params = {s: _scheme_params(run, s) for s in kp.schemes}
     i32 = jnp.int32
 
-    def compile_prog(e, n):
+    def lower_prog(e, n):
+        with LOWER_LOCK:
+            t = time.perf_counter()
+            lowered = jax.jit(_cell_fn(run, env, bnames[n], e)).lower(
+                levels, run.stats, params[group[n][0]], keys[0][:, :n], i32(0), i32(0), i32(0))
+            return lowered, time.perf_counter() - t
+
+    def compile_prog(lowered_fut):
+        lowered, t_lower = lowered_fut.result()
         t = time.perf_counter()
-        fn = jax.jit(_cell_fn(run, env, bnames[n], e)).lower(
-            levels, run.stats, params[group[n][0]], keys[0][:, :n], i32(0), i32(0), i32(0)).compile()
-        return fn, time.perf_counter() - t
+        return lowered.compile(), t_lower + time.perf_counter() - t
 
     timing = {"compile_s": 0.0, "run_s": 0.0, "env_steps": 0, "per_scheme": {}, "cells_done_before": len(done_cells)}
     rows = [r for rs in done_cells.values() for r in rs]
@@ -173,6 +186,9 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
             + (f"; budget {kp.sweep_budget_s:.0f}s" if kp.sweep_budget_s else ""))
     traces = {}  # (branch, first, e, d, n) -> Trace: sync reuses naive's d = 0 cell
     missing = []
+    # Tracing and lowering hold the GIL, so parallel lowerings only delay each other: one thread lowers in
+    # order of first use (the first cell's program is ready first), the pool runs XLA's compiles side by side.
+    lower_pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, kp.compile_workers))
     futs, compiled = {}, {}
     try:
@@ -186,7 +202,7 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
             # Compile ahead in order of first use: this cell's program and the next compile_workers - 1.
             for pe in progs[progs.index((e, n)):][: max(1, kp.compile_workers)]:
                 if pe not in futs:
-                    futs[pe] = pool.submit(compile_prog, *pe)
+                    futs[pe] = pool.submit(compile_prog, lower_pool.submit(lower_prog, *pe))
             if (e, n) not in compiled:
                 fn, t_c = futs[(e, n)].result()
                 compiled[(e, n)] = fn
@@ -217,7 +233,8 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
             if on_cell is not None:
                 on_cell(s, e, d, cell)
     finally:
-        pool.shutdown(wait=False, cancel_futures=True)  # compiles no cell will use are dropped
+        for p_ in (lower_pool, pool):
+            p_.shutdown(wait=False, cancel_futures=True)  # compiles no cell will use are dropped
     timing["wall_s"] = time.perf_counter() - t0
     timing["env_steps_per_s"] = timing["env_steps"] / timing["run_s"] if timing["run_s"] else None
     timing["missing"] = [list(c) for c in missing]

@@ -107,9 +107,14 @@ def test_sweep_csv_schema(piped):
 def test_table_layout(piped):
     table = (piped["out"] / "table.md").read_text()
     head = [ln for ln in table.splitlines() if ln.startswith("| Method")][0]
-    assert head.split("|")[2:5] == [" d=0 ", " d=1 ", " Avg (d>0) "]
+    assert head.split("|")[2:7] == [" d=0 ", " d=1 ", " Avg (d>0) ", " Jerk ", " Handoff "]
     naive = [ln for ln in table.splitlines() if ln.startswith("| Naive Async")][0]
     assert "(0.89)" in naive and "(0.74)" in naive and "(0.61)" in naive  # the paper's numbers beside ours
+    # smoothness columns: the level mean over d > 0 (here d = 1, e = 1) of the csv's jerk and handoff
+    rows = [r for r in _csv(piped["out"] / "sweep.csv") if r["scheme"] == "naive" and r["d"] == "1"]
+    cols = naive.split("|")
+    assert float(cols[5]) == pytest.approx(np.mean([float(r["jerk"]) for r in rows]), abs=1e-3)
+    assert float(cols[6]) == pytest.approx(np.mean([float(r["handoff_jump"]) for r in rows]), abs=1e-3)
     acnet = [ln for ln in table.splitlines() if ln.startswith("| ACNet")][0]
     assert "(~20)" in acnet
 
@@ -238,6 +243,13 @@ def test_merge_checks_its_groups(piped, tmp_path):
     table = (tmp_path / "m1" / "table.md").read_text()
     assert "**Incomplete sweep**: 7 cells" in table and "| Naive Async" not in table
     assert not (tmp_path / "m1" / "success_vs_delay.png").exists()
+    # a group over its own levels (--set subset): complete, with its expert's solve rate (the report sliced:
+    # grasp_easy is the second level of the experts)
+    kinetix.main(["--preset", "tiny", "--run-dir", str(piped["run"]), "--out", str(tmp_path / "m0"),
+                  "--merge", str(_group_out(piped, tmp_path, "grasp_easy")), "--set", "subset=grasp_easy"])
+    table = (tmp_path / "m0" / "table.md").read_text()
+    solve = max(checkpoint.load(piped["run"] / "experts.npz")[3]["report"]["solve"][1])
+    assert "mean of 1 levels" in table and "Incomplete" not in table and f"| grasp_easy | {solve:.2f} |" in table
     with pytest.raises(ValueError, match="two groups"):
         kinetix.merge(full, [gears, gears], tmp_path / "m2")
     with pytest.raises(ValueError, match="eval_envs"):
