@@ -27,15 +27,17 @@ Budgets from throughput (`--preset probe` measures every rate below into stages.
   data      T = L * demo_transitions / X_data                           (data.env_steps_per_s)
   policies  T = demo_transitions / batch_size * (32 t_base + 8 t_rtc + 8 t_acnet), t_* = seconds per
             vmapped step = policies.epoch_s[stage][-1] / steps_per_level_per_epoch[stage]
-  sweep     T = sum over cells of L * eval_envs * max_steps / X_eval(scheme, e)   (sweep.per_scheme; the
-            policy runs every e steps, so X_eval grows with e); cells per scheme: 24 (full grid) or 5
-            (headline), sync 8 or 4
+  sweep     T = sum over calls of k * L * eval_envs * max_steps / X_eval(scheme, e, k)   (sweep.per_scheme;
+            a call runs k <= max_delay_batch cells of one (scheme, e), one per d; the policy runs every e
+            steps and the physics is faster per env at more envs, so X_eval grows with e and k); cells per
+            scheme: 24 (full grid) or 5 (headline), sync 8 or 4; the full preset's grid is 69 calls of 24
+            programs (kinetix_sweep.plan_calls), 144 of 16 with max_delay_batch=1
 plus the compile times (compile_s), overlapped where the code can. Measured on one H100 (experiments/results/
 kinetix*/): X_ppo 259k env-steps/s (24 runs x 512 envs; experts stage 288 s), X_data 222k (data 26 s),
 policies 37 vmapped steps/s at batch 512 for base and Training-time RTC, 26 for ACNet (K = 4): ~7.3 min for
 12 levels (ACNet partly extrapolated); a 4-level group: policies 3.6 min, X_eval 80-110k env-steps/s (2048
-envs, e = 1..4; RTC's VJP: 44-85k), env-only 137k, so 5-12 s per cell: the full grid does not fit the ~25 min
-for 12 levels (sweep_budget_s bounds it; headline cells run first).
+envs: one cell per call, e = 1..4; RTC's VJP: 44-85k), env-only 137k, so 5-12 s per cell: the full grid does
+not fit the ~25 min for 12 levels (sweep_budget_s bounds it; headline cells run first).
 """
 from __future__ import annotations
 
@@ -292,7 +294,7 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
         deadline_s: float = 0.0) -> dict:
     """Run (or resume) the named stages; returns {stage: what it did}. See the module docstring.
 
-    deadline_s > 0: no new sweep cell starts once this many seconds have passed since the call began (a
+    deadline_s > 0: no new sweep job starts once this many seconds have passed since the call began (a
     device call of fixed length), on top of kp.sweep_budget_s.
     """
     from envs.kinetix import KinetixEnv, stack_levels
@@ -458,7 +460,8 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
             book.record("sweep", time.perf_counter() - t, compile_s=timing["compile_s"], run_s=timing["run_s"],
                         env_steps=timing["env_steps"], async_eval_env_steps_per_s=timing["env_steps_per_s"],
                         env_only_env_steps_per_s=bench and bench["env_steps_per_s"], env_only=bench,
-                        per_scheme=timing["per_scheme"], cells_resumed=n_before,
+                        per_scheme=timing["per_scheme"], calls=timing["calls"], programs=timing["programs"],
+                        max_delay_batch=kg.max_delay_batch, cells_resumed=n_before,
                         cells_missing=len(timing["missing"]), budget_s=budget)
             did["sweep"] = "evaluated" if complete else f"partial ({len(timing['missing'])} cells left)"
         write_sweep_outputs(kg, rows, pct, ex_report, out, missing)
@@ -476,7 +479,7 @@ def main(argv=None) -> None:
     ap.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE", help="override preset knobs")
     ap.add_argument("--force", action="store_true", help="redo the named stages and every later one")
     ap.add_argument("--deadline-s", type=float, default=0.0, metavar="S",
-                    help="no new sweep cell after S seconds since the command started (a fixed-length device call)")
+                    help="no new sweep job after S seconds since the command started (a fixed-length device call)")
     ap.add_argument("--merge", nargs="+", default=None, metavar="GROUP_OUT",
                     help="instead of running: one table from level groups' --out dirs (runs with --set subset=...) "
                          "over the preset's levels, or over --set subset=... when given; the expert solve rates "

@@ -94,9 +94,12 @@ class KinetixPreset:
     delays: tuple[int, ...] = _knob((0, 1, 2, 3, 4), "sweep")
     grid: str = _knob("full", "sweep")            # full: e in [max(1,d), H-d]; headline: e = max(1,d) only
     schemes: tuple[str, ...] = _knob(SCHEMES, "sweep")
-    sweep_budget_s: float = _knob(480.0, None)    # no new sweep cell starts after this (0 = none); resumable
+    sweep_budget_s: float = _knob(480.0, None)    # no new sweep job starts after this (0 = none); resumable
     env_bench_steps: int = _knob(256, None)       # env-only stepping for the throughput figure (0 = skip)
     compile_workers: int = _knob(8, None)         # sweep programs compiled ahead, in parallel
+    # Sweep cells of one (scheme, e) run as one call vmapped over up to this many delays: Kinetix steps faster
+    # per env at bigger batches. Results do not depend on it but for float rounding (1: one cell per call).
+    max_delay_batch: int = _knob(5, None)
 
     def __post_init__(self):
         if not self.levels or not all(isinstance(lv, str) and lv for lv in self.levels):

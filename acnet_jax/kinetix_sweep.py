@@ -1,13 +1,18 @@
-"""Kinetix delay sweep: every (scheme, d, e) cell on all levels, one compiled program per (e, episode count).
+"""Kinetix delay sweep: every (scheme, d, e) cell on all levels; the cells of one (scheme, e) share a call.
 
 A cell is acnet_jax.rollout's batched episode, vmapped over levels (each with its own params and
 normalisation) and envs. Schemes enter through one `lax.switch` on an index that is traced but not
-vmapped, so only the chosen scheme runs and one program per e serves every scheme and every d (d is
-traced as in deploy.make_rollout); BID runs fewer episodes (bid_eval_envs), so it has its own program per e.
-Kinetix's physics dominates compile time, so this is 8 (+ 8 for BID) programs for the full grid instead of
-8 per scheme; they are compiled ahead in a thread pool, in order of first use, while finished ones run.
-Cells run headline first (`work_items`) under an optional time budget and are persisted one by one.
-Sync is naive at d = 0 (the robot waits: the episode does not depend on d), reused for every d.
+vmapped, so only the chosen scheme runs and one program serves every scheme; d is traced too (as in
+deploy.make_rollout), so a program can also be vmapped over d: a job (`jobs`) runs up to max_delay_batch
+cells of one (scheme, e) in one call, k times the envs, because Kinetix's physics steps faster per env at
+bigger batches (measured on GPU: 122k env-steps/s at 2048 envs, 222k at 6144). Programs are keyed
+(e, episode count, k), k = 1 being the plain unbatched one; BID runs fewer episodes (bid_eval_envs), so it
+has its own. Kinetix's physics dominates compile time: the full preset's grid is 69 calls of 24 programs
+(11 of them BID's; `plan_calls`), against 144 calls of 16 programs one cell per call. Programs are compiled
+ahead in a thread pool, in order of first use, while finished ones run. Cells run headline first
+(`work_items`) under an optional time budget (checked per job) and are persisted one by one. Sync is naive
+at d = 0 (the robot waits: the episode does not depend on d), reused for every d; naive runs first, so
+sync reuses its d = 0 traces where they exist (and where sync made one, naive's later job skips that d).
 """
 from __future__ import annotations
 
@@ -16,14 +21,16 @@ import dataclasses
 import math
 import threading
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec
 
 from acnet_jax import deploy, pipeline, rollout, schemes, sweep
-from acnet_jax.kinetix_stages import (ACT_HI, ACT_LO, KinetixPreset, level_keys, level_names, padded,
-                                     shard_leading)
+from acnet_jax.kinetix_stages import (ACT_HI, ACT_LO, KinetixPreset, level_keys, level_names, level_sharding,
+                                     padded, shard_leading)
 
 
 # Held while a program is traced and lowered (Python, under the GIL); XLA's compile runs outside it.
@@ -115,7 +122,8 @@ def env_only_rate(prog: dict) -> dict:
 
 
 # Run order inside a phase: cheap schemes first, so a time budget cuts the expensive ones (BID samples 16 chunks).
-COST_RANK = {"sync": 0, "naive": 1, "training_rtc": 2, "acnet": 3, "rtc": 4, "rtc_hard": 5, "acnet_rtc": 6, "bid": 7}
+# Naive before sync: sync is naive at d = 0, so at e = 1 it reuses the d = 0 trace of naive's (d = 0, 1) call.
+COST_RANK = {"naive": 0, "sync": 1, "training_rtc": 2, "acnet": 3, "rtc": 4, "rtc_hard": 5, "acnet_rtc": 6, "bid": 7}
 
 
 def episodes(kp: KinetixPreset, scheme: str) -> int:
@@ -136,38 +144,105 @@ def work_items(kp: KinetixPreset) -> list[tuple[str, int, int]]:
     return headline + [c for c in cells if c not in headline]
 
 
+def jobs(kp: KinetixPreset, cells) -> list[tuple[str, int, tuple[int, ...]]]:
+    """(scheme, e, ds): runs of consecutive `cells` with one (scheme, e), in pieces of <= kp.max_delay_batch d's.
+
+    Only neighbours merge: the headline and the rest of the grid hold the same (scheme, e) at different places,
+    and merging those would change the run order.
+    """
+    out: list[tuple[str, int, tuple[int, ...]]] = []
+    for s, e, d in cells:
+        if out and out[-1][:2] == (s, e) and len(out[-1][2]) < kp.max_delay_batch:
+            out[-1] = (s, e, out[-1][2] + (d,))
+        else:
+            out.append((s, e, (d,)))
+    return out
+
+
+class Call(NamedTuple):
+    """One job of the sweep: its cells (scheme, e, d for d in ds), of which the d's in `run` are computed."""
+    scheme: str
+    e: int
+    ds: tuple[int, ...]
+    run: tuple[int, ...]  # the others' traces exist already (sync is naive at d = 0); () computes nothing
+    n: int                # episodes per level
+
+    @property
+    def program(self) -> tuple[int, int, int]:
+        return self.e, self.n, len(self.run)
+
+
+def _program_groups(kp: KinetixPreset) -> tuple[dict, dict]:
+    """episodes -> schemes run at that count, and -> the branches compiled into their programs."""
+    group: dict[int, list[str]] = {}
+    for s in kp.schemes:
+        group.setdefault(episodes(kp, s), []).append(s)
+    return group, {n: branches(kp, ss) for n, ss in group.items()}
+
+
+def _branch_ids(kp: KinetixPreset, bnames: dict, s: str) -> tuple[int, int]:
+    """(scheme branch, first-chunk branch) indices of scheme s in its program (sync runs as naive)."""
+    b, names = "naive" if s == "sync" else s, bnames[episodes(kp, s)]
+    return names.index(b), names.index(schemes.FIRST_CHUNK.get(b, b))
+
+
+def plan_calls(kp: KinetixPreset, cells) -> list[Call]:
+    """The jobs of `cells` (in order), each with the d's it must compute: a trace (branch, first, e, d, n) made
+    by an earlier job is reused. Programs are the distinct Call.program of calls with a non-empty `run`."""
+    _, bnames = _program_groups(kp)
+    seen, out = set(), []
+    for s, e, ds in jobs(kp, cells):
+        n, (bi, fi) = episodes(kp, s), _branch_ids(kp, bnames, s)
+        run = tuple(d for d in ds if (bi, fi, e, d, n) not in seen)
+        seen.update((bi, fi, e, d, n) for d in run)
+        out.append(Call(s, e, ds, run, n))
+    return out
+
+
+def _take(tree, i: int):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
 def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells: dict | None = None,
               on_cell=None, log=print) -> tuple[list[dict], dict]:
     """Every (scheme, e, d) cell on all levels (`levels` padded and sharded). Returns (rows, timing).
 
     done_cells: {(scheme, e, d): rows} already computed (resume); on_cell(scheme, e, d, rows) is called after
-    each finished cell so the caller can persist it. With kp.sweep_budget_s > 0 no new cell starts once that
+    each finished cell so the caller can persist it. With kp.sweep_budget_s > 0 no new job starts once that
     many seconds have passed: timing["missing"] lists the cells left (a later call resumes them). Random
     numbers are shared per d across schemes and e (paired comparison; BID's fewer episodes are the first of
-    them); each level's stream is its own (kinetix_stages.level_keys: the same in a level group).
+    them), batched or not; each level's stream is its own (kinetix_stages.level_keys: the same in a level group).
     """
     L, names = len(kp.levels), level_names(kp)
     lp = padded(L)
     grid = sweep_grid(kp)
     done_cells = dict(done_cells or {})
     todo = [c for c in work_items(kp) if c not in done_cells]
+    calls = plan_calls(kp, todo)
     n_max = max(episodes(kp, s) for s in kp.schemes)
     keys = {d: shard_leading(jax.vmap(lambda k: jax.random.split(k, n_max))(
         level_keys(jax.random.fold_in(key, d), kp)), lp) for d in set(kp.delays) | {0}}
-    branch = {s: "naive" if s == "sync" else s for s in kp.schemes}
-    # One program per (e, episode count); it holds the branches of the schemes run at that count.
-    group = {}
-    for s in kp.schemes:
-        group.setdefault(episodes(kp, s), []).append(s)
-    bnames = {n: branches(kp, ss) for n, ss in group.items()}
+    stacked = NamedSharding(level_sharding().mesh, PartitionSpec(None, "levels"))  # (k, levels, episodes)
+    # One program per (e, episode count, k); it holds the branches of the schemes run at that count.
+    group, bnames = _program_groups(kp)
+    ids = {s: _branch_ids(kp, bnames, s) for s in kp.schemes}
     params = {s: _scheme_params(run, s) for s in kp.schemes}
     i32 = jnp.int32
 
-    def lower_prog(e, n):
+    def call_args(ds, n):
+        """Keys and delays of a call over ds: cell (s, e, d) draws keys[d][:, :n] whether batched or not."""
+        if len(ds) == 1:  # the unbatched program: max_delay_batch = 1 is the one-cell-per-call sweep
+            return keys[ds[0]][:, :n], i32(ds[0])
+        return jax.device_put(jnp.stack([keys[d][:, :n] for d in ds]), stacked), jnp.asarray(ds, i32)
+
+    def lower_prog(e, n, k):
         with LOWER_LOCK:
             t = time.perf_counter()
-            lowered = jax.jit(_cell_fn(run, env, bnames[n], e)).lower(
-                levels, run.stats, params[group[n][0]], keys[0][:, :n], i32(0), i32(0), i32(0))
+            fn = _cell_fn(run, env, bnames[n], e)
+            if k > 1:  # k delays side by side: keys (k, Lp, n), d (k,); the Trace gains a leading k axis
+                fn = jax.vmap(fn, (None, None, None, 0, 0, None, None))
+            lowered = jax.jit(fn).lower(levels, run.stats, params[group[n][0]], *call_args((0,) * k, n),
+                                        i32(0), i32(0))
             return lowered, time.perf_counter() - t
 
     def compile_prog(lowered_fut):
@@ -177,64 +252,71 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
 
     timing = {"compile_s": 0.0, "run_s": 0.0, "env_steps": 0, "per_scheme": {}, "cells_done_before": len(done_cells)}
     rows = [r for rs in done_cells.values() for r in rs]
-    progs = list(dict.fromkeys((e, episodes(kp, s)) for s, e, _ in todo))
-    timing["programs"] = len(progs)
+    progs = list(dict.fromkeys(c.program for c in calls if c.run))
+    timing["programs"], timing["calls"] = len(progs), 0  # programs planned for the cells to do; calls run
     t0 = time.perf_counter()
     if todo:
-        log(f"[sweep] {len(todo)} cells of {L} levels ({kp.eval_envs} episodes, BID {kp.bid_eval_envs}); "
-            f"compiling {len(progs)} programs with {kp.compile_workers} threads"
+        log(f"[sweep] {len(todo)} cells of {L} levels ({kp.eval_envs} episodes, BID {kp.bid_eval_envs}) in "
+            f"{sum(bool(c.run) for c in calls)} calls of <= {kp.max_delay_batch} delays; compiling {len(progs)} "
+            f"programs with {kp.compile_workers} threads"
             + (f"; budget {kp.sweep_budget_s:.0f}s" if kp.sweep_budget_s else ""))
     traces = {}  # (branch, first, e, d, n) -> Trace: sync reuses naive's d = 0 cell
     missing = []
+    n_done = 0  # cells finished by this call
     # Tracing and lowering hold the GIL, so parallel lowerings only delay each other: one thread lowers in
-    # order of first use (the first cell's program is ready first), the pool runs XLA's compiles side by side.
+    # order of first use (the first job's program is ready first), the pool runs XLA's compiles side by side.
     lower_pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, kp.compile_workers))
     futs, compiled = {}, {}
     try:
-        for i, (s, e, d) in enumerate(todo):
+        for j, c in enumerate(calls):
             if kp.sweep_budget_s and time.perf_counter() - t0 > kp.sweep_budget_s:
-                missing = todo[i:]
+                missing = [(c_.scheme, c_.e, d) for c_ in calls[j:] for d in c_.ds]
                 log(f"[sweep] budget of {kp.sweep_budget_s:.0f}s spent: {len(missing)} cells left for a later "
                     f"call")
                 break
-            n = episodes(kp, s)
-            # Compile ahead in order of first use: this cell's program and the next compile_workers - 1.
-            for pe in progs[progs.index((e, n)):][: max(1, kp.compile_workers)]:
-                if pe not in futs:
-                    futs[pe] = pool.submit(compile_prog, lower_pool.submit(lower_prog, *pe))
-            if (e, n) not in compiled:
-                fn, t_c = futs[(e, n)].result()
-                compiled[(e, n)] = fn
-                timing["compile_s"] += t_c
-            bi, fi = bnames[n].index(branch[s]), bnames[n].index(schemes.FIRST_CHUNK.get(branch[s], branch[s]))
-            tkey = (bi, fi, e, d, n)
-            if tkey not in traces:
+            s, e, n = c.scheme, c.e, c.n
+            bi, fi = ids[s]
+            if c.run:
+                pk, k = c.program, len(c.run)
+                # Compile ahead in order of first use: this job's program and the next compile_workers - 1.
+                for pe in progs[progs.index(pk):][: max(1, kp.compile_workers)]:
+                    if pe not in futs:
+                        futs[pe] = pool.submit(compile_prog, lower_pool.submit(lower_prog, *pe))
+                if pk not in compiled:
+                    fn, t_c = futs[pk].result()
+                    compiled[pk] = fn
+                    timing["compile_s"] += t_c
+                c_keys, c_ds = call_args(c.run, n)
                 t = time.perf_counter()
-                traces[tkey] = jax.device_get(compiled[(e, n)](levels, run.stats, params[s], keys[d][:, :n],
-                                                               i32(d), i32(bi), i32(fi)))
+                out = jax.device_get(compiled[pk](levels, run.stats, params[s], c_keys, c_ds, i32(bi), i32(fi)))
                 el = time.perf_counter() - t
-                steps = lp * n * (-(-kp.max_steps // e)) * e
+                for i, d in enumerate(c.run):
+                    traces[(bi, fi, e, d, n)] = _take(out, i) if k > 1 else out
+                steps = lp * n * k * (-(-kp.max_steps // e)) * e
                 timing["run_s"] += el
                 timing["env_steps"] += steps
+                timing["calls"] += 1
                 ps = timing["per_scheme"].setdefault(s, {"run_s": 0.0, "env_steps": 0})
                 ps["run_s"] += el
                 ps["env_steps"] += steps
-                el_all = time.perf_counter() - t0
-                log(f"[sweep] {s:>12} e={e} d={d}  success {np.mean(traces[tkey].success[:L]):.3f} (mean of "
-                    f"{L} levels)  {steps / el:,.0f} env-steps/s  ({i + 1}/{len(todo)}, {el_all:.0f}s, ETA "
-                    f"{el_all / (i + 1) * (len(todo) - i - 1):.0f}s)")
-            tr = traces[tkey]
-            cell = [sweep.cell_row(run.preset, names[j], s, d, e, jax.tree.map(lambda x: x[j], tr))
-                    for j in range(L)]
-            if s == "sync":
-                cell = [dict(r, d=int(dd)) for dd in grid[e] for r in cell]
-            rows += cell
-            if on_cell is not None:
-                on_cell(s, e, d, cell)
+                el_all, done = time.perf_counter() - t0, n_done + len(c.ds)
+                succ = " ".join(f"{np.mean(traces[(bi, fi, e, d, n)].success[:L]):.3f}" for d in c.run)
+                log(f"[sweep] {s:>12} e={e} d={','.join(map(str, c.run))}  success {succ} (mean of {L} levels)  "
+                    f"{steps / el:,.0f} env-steps/s  ({done}/{len(todo)}, {el_all:.0f}s, ETA "
+                    f"{el_all / done * (len(todo) - done):.0f}s)")
+            for d in c.ds:
+                tr = traces[(bi, fi, e, d, n)]
+                cell = [sweep.cell_row(run.preset, names[i], s, d, e, _take(tr, i)) for i in range(L)]
+                if s == "sync":
+                    cell = [dict(r, d=int(dd)) for dd in grid[e] for r in cell]
+                rows += cell
+                n_done += 1
+                if on_cell is not None:
+                    on_cell(s, e, d, cell)
     finally:
         for p_ in (lower_pool, pool):
-            p_.shutdown(wait=False, cancel_futures=True)  # compiles no cell will use are dropped
+            p_.shutdown(wait=False, cancel_futures=True)  # compiles no job will use are dropped
     timing["wall_s"] = time.perf_counter() - t0
     timing["env_steps_per_s"] = timing["env_steps"] / timing["run_s"] if timing["run_s"] else None
     timing["missing"] = [list(c) for c in missing]

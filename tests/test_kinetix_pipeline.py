@@ -3,12 +3,13 @@
 One module fixture runs every stage once, stage by stage as on the GPU (experts; data + policies; sweep),
 then the whole CLI again, which must resume everything. Kinetix compiles slowly on 2 cores (~20-35 s per
 program with the physics in it; the pipeline has six), so the run takes 5-6 minutes; the other tests
-are cheap and reuse its artifacts.
+reuse its artifacts (the level-group test and the sweep-batching test compile their own sweep programs).
 
 gears is the cheap honest PPO check: a uniform-ish random policy solves it sometimes (~0.13 measured), and
 24 tiny PPO updates reach ~0.5; grasp_easy (an RTC level) is not learnt at this budget and gets flagged.
 """
 import csv
+import dataclasses
 import json
 
 import jax
@@ -72,7 +73,10 @@ def test_stages_json_rates(piped):
     assert st["data"]["env_steps_per_s"] > 0
     sw = st["sweep"]
     assert sw["async_eval_env_steps_per_s"] > 0 and sw["env_only_env_steps_per_s"] > 0
-    assert set(sw["per_scheme"]) == {"sync", "naive", "rtc", "acnet"}
+    # e = 1 holds d = 0 and 1: one call per scheme, one program (e, 16 episodes, k = 2); sync (naive at d = 0)
+    # runs after naive and reuses its d = 0 trace, so it has no call of its own
+    assert set(sw["per_scheme"]) == {"naive", "rtc", "acnet"}
+    assert (sw["calls"], sw["programs"], sw["max_delay_batch"]) == (3, 1, 5)
 
 
 def test_expert_beats_random_and_flags(piped):
@@ -173,6 +177,36 @@ def test_sweep_cut_by_its_budget_writes_a_partial_table_then_resumes(piped, tmp_
     assert _csv(tmp_path / "out" / "sweep.csv") == _csv(piped["out"] / "sweep.csv")
 
 
+def test_sweep_batched_over_d_equals_one_cell_per_call(piped, tmp_path):
+    """The default sweep runs each e = 1 job's d = 0 and 1 in one call vmapped over d; max_delay_batch=1 (one
+    unbatched call per cell) gives the same rows: a cell draws the same keys either way."""
+    import shutil
+    assert any("7 cells of 2 levels (16 episodes, BID 16) in 3 calls of <= 5 delays; compiling 1 programs" in ln
+               for ln in piped["logs"]["sweep"])
+    assert any("naive e=1 d=0,1  success" in ln for ln in piped["logs"]["sweep"])
+    run_dir = tmp_path / "run"
+    shutil.copytree(piped["run"], run_dir)
+    for name in ("sweep.csv", "sweep_meta.json", "sweep_cells.jsonl"):
+        (run_dir / name).unlink()
+    kp = kinetix.get_preset("tiny", ["max_delay_batch=1", "env_bench_steps=0"])
+    logs = []
+    assert kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)["sweep"] == "evaluated"
+    assert any("in 6 calls of <= 1 delays; compiling 1 programs" in ln for ln in logs)
+    # the cells' unrounded rows (sweep.csv has 4 decimals)
+    one, batched = ({(c["scheme"], c["e"], c["d"]): c["rows"] for c in map(json.loads, p.read_text().splitlines())}
+                    for p in (run_dir / "sweep_cells.jsonl", piped["run"] / "sweep_cells.jsonl"))
+    assert list(one) == list(batched) and len(one) == 7
+    for c in one:
+        for a, b in zip(one[c], batched[c], strict=True):
+            exact = ("task", "scheme", "d", "e", "episodes", "success", "success_se")
+            assert [a[k] for k in exact] == [b[k] for k in exact], (c, a, b)
+            # the vmapped program rounds differently: measured up to 5e-6 relative
+            for k in ("jerk", "handoff_jump", "mean_length"):
+                assert a[k] == pytest.approx(b[k], rel=5e-5), (c, k, a, b)
+    timing = json.loads((run_dir / "sweep_meta.json").read_text())["timing"]
+    assert (timing["calls"], timing["programs"]) == (6, 1)
+
+
 def _group_out(piped, tmp_path, level):
     """A level group's --out dir cut from the full run's outputs (the rows it would hold for `level`)."""
     g = tmp_path / f"out_{level}"
@@ -267,9 +301,44 @@ def test_work_items_run_the_headline_first_and_bid_last():
     items = kw.work_items(kp)
     head = [c for c in items if (c[1] in (1, 2) if c[0] == "sync" else c[1] == max(1, c[2]))]
     assert items[: len(head)] == head                        # e = max(1, d) first, for every scheme
-    assert [c[0] for c in head] == ["sync"] * 2 + ["naive"] * 3 + ["acnet"] * 3 + ["bid"] * 3
+    # naive before sync (sync is naive at d = 0: at e = 1 it reuses naive's d = 0 trace), BID last
+    assert [c[0] for c in head] == ["naive"] * 3 + ["sync"] * 2 + ["acnet"] * 3 + ["bid"] * 3
     assert len(items) == len(set(items)) == 8 + 3 * 20  # sync: one per e (1..8); others: 8 + 7 + 5 (e, d) cells
     assert ("sync", 5, 0) in items and ("naive", 6, 2) in items and ("naive", 7, 2) not in items
+
+
+def test_jobs_batch_consecutive_cells_of_one_scheme_and_e():
+    kp = kinetix.get_preset("tiny", ["schemes=acnet,sync,naive", "delays=0,1,2,3", "grid=full", "max_delay_batch=3"])
+    items = kw.work_items(kp)
+    js = kw.jobs(kp, items)
+    assert [(s, e, d) for s, e, ds in js for d in ds] == items       # every cell once, in run order
+    assert all(1 <= len(ds) <= 3 for _, _, ds in js)
+    assert js[:4] == [("naive", 1, (0, 1)), ("naive", 2, (2,)), ("naive", 3, (3,)), ("sync", 1, (0,))]
+    # the grid phase's pieces of (naive, 2) and (naive, 3) are jobs of their own, after every headline cell
+    assert js.index(("naive", 2, (0, 1))) > js.index(("acnet", 3, (3,))) and ("naive", 3, (0, 1, 2)) in js
+    # e = 4 has d = 0..3: split at max_delay_batch
+    assert [ds for s, e, ds in js if (s, e) == ("acnet", 4)] == [(0, 1, 2), (3,)]
+    # neighbours of one (scheme, e) only where a piece was full
+    assert all(len(a[2]) == 3 for a, b in zip(js, js[1:]) if a[:2] == b[:2])
+    assert kw.jobs(dataclasses.replace(kp, max_delay_batch=1), items) == [(s, e, (d,)) for s, e, d in items]
+    calls = kw.plan_calls(kp, items)
+    by = {(c.scheme, c.e, c.ds): c.run for c in calls}
+    assert by[("sync", 1, (0,))] == ()                               # naive's d = 0 at e = 1 is reused
+    assert by[("sync", 2, (0,))] == (0,) and by[("naive", 2, (0, 1))] == (1,)  # ... and sync's at e = 2
+    assert all(by[("sync", e, (0,))] == () for e in range(5, 9))
+
+
+def test_full_grid_calls_and_programs():
+    """The full preset's grid: 69 calls of 24 programs (e, episodes, k), against 144 one-cell calls of 16."""
+    plan = {}
+    for k in (1, 5):
+        kp = kinetix.get_preset("full", [f"max_delay_batch={k}"])
+        calls = [c for c in kw.plan_calls(kp, kw.work_items(kp)) if c.run]
+        plan[k] = len(calls), len({c.program for c in calls})
+        traces = [("naive" if c.scheme == "sync" else c.scheme, c.e, d) for c in calls for d in c.run]
+        assert len(traces) == len(set(traces)) == len({("naive" if s == "sync" else s, e, d)  # each one once
+                                                      for s, e, d in kw.work_items(kp)})
+    assert plan == {1: (144, 16), 5: (69, 24)}
 
 
 def test_stale_artifact_is_an_error(piped, tmp_path):
