@@ -11,9 +11,14 @@ done
 snap
 # experts.npz only when this run made it (a carried one is already at home; 11 MB of the 64 MiB back)
 [ runs/kinetix/experts.npz -nt runs/kinetix.pid ] && cp runs/kinetix/experts.npz $OUT/
-# The compilation cache, when small enough to travel: carry it back as runs/xla_cache.tgz to skip the compiles
-# on a fresh machine of the same GPU kind (kinetix_full.sh unpacks it).
-[ -d runs/xla_cache ] && [ "$(du -sm runs/xla_cache | cut -f1)" -le 15 ] && tar czf $OUT/xla_cache.tgz -C runs xla_cache
+# The compilation cache, oldest entries first up to 13 MiB (the carried ones, then data, policies and the sweep's
+# programs in order of first use; the whole cache outgrows the 64 MiB a call carries): carry it back as
+# runs/xla_cache.tgz to skip those compiles on a fresh machine of the same GPU kind (kinetix_full.sh unpacks it).
+if [ -d runs/xla_cache ]; then
+  (cd runs && find xla_cache -type f -printf '%T@ %s %p\n' | sort -n \
+     | awk -v cap=$((13 * 1024 * 1024)) '{ s += $2; if (s <= cap) print $3 }') > /tmp/xla_cache.list
+  tar czf $OUT/xla_cache.tgz -C runs -T /tmp/xla_cache.list
+fi
 grep -v -i "warn" runs/kinetix.log | tail -n ${TAIL:-25}
 [ -f runs/kinetix.rc ] && echo "pipeline finished rc=$(cat runs/kinetix.rc)" || echo "pipeline still running after ${t}s"
 nvidia-smi --query-gpu=memory.used,utilization.gpu --format=csv,noheader
