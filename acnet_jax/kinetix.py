@@ -217,12 +217,14 @@ def _complete(rows: list[dict], missing) -> list[dict]:
     return [r for r in rows if _cell(r) not in gone]
 
 
-def merge(kp: KinetixPreset, group_outs, out_dir, experts_report: dict | None = None, log=print) -> list:
+def merge(kp: KinetixPreset, group_outs, out_dir, experts_report: dict | None = None, log=print,
+          others=()) -> list:
     """One table from level groups' outputs (`--set subset=...` runs); returns the (scheme, e, d) cells missing.
 
     Each group's out dir holds sweep.csv and sweep_meta.json; their sweep knobs must equal kp's but for the
-    levels, and together the groups must hold only levels of kp. A cell counts only when every level of kp has
-    it: incomplete ones stay in sweep.csv and show as missing in the table.
+    levels, and together the groups must hold only levels of kp or of `others` (known levels outside the
+    table, e.g. the preset's levels outside a --set subset: their rows are left out). A cell counts only when
+    every level of kp has it: incomplete ones stay in sweep.csv and show as missing in the table.
     """
     def knobs(cfg):
         return {k: v for k, v in cfg.items() if k not in ("levels", "subset")}
@@ -241,6 +243,7 @@ def merge(kp: KinetixPreset, group_outs, out_dir, experts_report: dict | None = 
         if meta["pct"] != pct:
             raise ValueError(f"{g}: trainable % {meta['pct']} differ from another group's {pct}")
         g_rows = _read_sweep_csv(g / "sweep.csv")
+        g_rows = [r for r in g_rows if r["task"] not in others or r["task"] in names]
         for lv in sorted({r["task"] for r in g_rows}):
             if lv not in names:
                 raise ValueError(f"{g} holds level {lv!r}, not one of {names}")
@@ -482,7 +485,8 @@ def main(argv=None) -> None:
                     help="no new sweep job after S seconds since the command started (a fixed-length device call)")
     ap.add_argument("--merge", nargs="+", default=None, metavar="GROUP_OUT",
                     help="instead of running: one table from level groups' --out dirs (runs with --set subset=...) "
-                         "over the preset's levels, or over --set subset=... when given; the expert solve rates "
+                         "over the preset's levels, or over --set subset=... when given (rows of the preset's other "
+                         "levels left out); the expert solve rates "
                          "come from --run-dir's experts.npz when present")
     ap.add_argument("--xla-cache", default=None, metavar="DIR",
                     help="persistent XLA compilation cache (a rerun, e.g. after a time-out, skips its compiles)")
@@ -498,7 +502,8 @@ def main(argv=None) -> None:
             if exp_path.exists() else None
         if rep is not None and kp.subset:  # a table over the subset's levels (e.g. one group's, re-rendered)
             rep = ks.slice_report(rep, ks.group_index(kp))
-        missing = merge(ks.group_preset(kp), args.merge, args.out, rep)
+        # --set subset: the table is over those levels; the preset's other levels in the groups are left out
+        missing = merge(ks.group_preset(kp), args.merge, args.out, rep, others=ks.level_names(kp))
         print(json.dumps({"merged": len(args.merge), "missing_cells": len(missing)}))
         return
     did = run(kp, args.run_dir, args.out, parse_stages(args.stage), args.force,

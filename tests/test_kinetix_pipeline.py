@@ -279,11 +279,17 @@ def test_merge_checks_its_groups(piped, tmp_path):
     assert not (tmp_path / "m1" / "success_vs_delay.png").exists()
     # a group over its own levels (--set subset): complete, with its expert's solve rate (the report sliced:
     # grasp_easy is the second level of the experts)
+    grasp = _group_out(piped, tmp_path, "grasp_easy")
     kinetix.main(["--preset", "tiny", "--run-dir", str(piped["run"]), "--out", str(tmp_path / "m0"),
-                  "--merge", str(_group_out(piped, tmp_path, "grasp_easy")), "--set", "subset=grasp_easy"])
+                  "--merge", str(grasp), "--set", "subset=grasp_easy"])
     table = (tmp_path / "m0" / "table.md").read_text()
     solve = max(checkpoint.load(piped["run"] / "experts.npz")[3]["report"]["solve"][1])
     assert "mean of 1 levels" in table and "Incomplete" not in table and f"| grasp_easy | {solve:.2f} |" in table
+    # ... also from groups holding more of the preset's levels: gears' rows are left out of that table
+    kinetix.main(["--preset", "tiny", "--run-dir", str(piped["run"]), "--out", str(tmp_path / "m6"),
+                  "--merge", str(gears), str(grasp), "--set", "subset=grasp_easy"])
+    assert (tmp_path / "m6" / "table.md").read_text() == table
+    assert {r["task"] for r in _csv(tmp_path / "m6" / "sweep.csv")} == {"grasp_easy"}
     with pytest.raises(ValueError, match="two groups"):
         kinetix.merge(full, [gears, gears], tmp_path / "m2")
     with pytest.raises(ValueError, match="eval_envs"):
