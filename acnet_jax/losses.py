@@ -71,10 +71,14 @@ def acnet_loss(trainable: dict, frozen: dict, cfg: ModelConfig, acfg: ACNetConfi
     over_k = jax.vmap(one, (None, None, 0, 0, 0, 0))
     v, jump = jax.vmap(over_k)(latent, batch.chunks, d, tau, z, pad_keys)
     target = flow.target_velocity(batch.chunks[:, None], z)
-    fm = _masked_mse(v, target, jnp.broadcast_to(batch.mask[:, None], v.shape[:3]))
+    mask = jnp.broadcast_to(batch.mask[:, None], v.shape[:3])                    # (B, K, H)
+    fm = _masked_mse(v, target, mask)
     bd = jnp.mean(jump)
     loss = fm + boundary_weight * bd
-    return loss, {"loss": loss, "fm": fm, "boundary": bd}
+    # A diagnostic, not trained on: the loss on the executable tokens (i >= d) alone. fm also covers the delay
+    # prefix, which the adapter sees and learns to copy, so fm overstates how well the rest is learnt.
+    executable = mask & (jnp.arange(v.shape[2]) >= d[..., None])
+    return loss, {"loss": loss, "fm": fm, "boundary": bd, "fm_exec": _masked_mse(v, target, executable)}
 
 
 def training_rtc_loss(params: dict, cfg: ModelConfig, fcfg: FlowConfig, dist: DelayDist,

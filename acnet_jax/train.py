@@ -90,7 +90,8 @@ def run_epochs(name: str, epoch_fn, trainable, opt_state, frozen, ds, key, epoch
         el = time.perf_counter() - t0
         rate = (ep + 1) * steps_per_epoch / el
         eta = (epochs - ep - 1) * steps_per_epoch / rate
-        log(f"[{name}] epoch {ep + 1}/{epochs}  loss {m['loss']:.4f}  {rate:.1f} steps/s  ETA {eta:.0f}s")
+        exe = f" (executable tokens {m['fm_exec']:.4f})" if "fm_exec" in m else ""  # ACNet: losses.acnet_loss
+        log(f"[{name}] epoch {ep + 1}/{epochs}  loss {m['loss']:.4f}{exe}  {rate:.1f} steps/s  ETA {eta:.0f}s")
     return trainable, opt_state, history
 
 

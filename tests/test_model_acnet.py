@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from acnet_jax import acnet, data, losses, model, optim, schemes, train
+from acnet_jax import acnet, data, flow, losses, model, optim, schemes, train
 from acnet_jax.config import ACNetConfig, DelayDist, FlowConfig, ModelConfig, TrainConfig
 
 CFG = ModelConfig(obs_dim=5, action_dim=2, horizon=8, width=32, depth=3, heads=2, latent_tokens=2,
@@ -229,6 +229,36 @@ def test_acnet_loss_encodes_once_per_sample(policy, k):
         assert len(calls) == 1
         # encode(params, cfg, obs, task): the data inputs come last and are batched over B, not B * K.
         assert [v.aval.shape for v in calls[0].invars[-2:]] == [(b, CFG.obs_dim), (b,)]
+
+
+def test_acnet_loss_reports_the_executable_tokens_loss(policy):
+    """fm_exec: the flow-matching error on tokens i >= d only (a diagnostic); all of fm when every d is 0."""
+    acfg = ACNetConfig(heads=2)
+    frozen, head = acnet.split(policy)
+    trainable = {"pool": head["pool"], "acnet": _acnet_params(policy, acfg)}
+    batch, key = _batch(4), jax.random.key(3)
+    _, m0 = losses.acnet_loss(trainable, frozen, CFG, acfg, FCFG, DelayDist("uniform", 0), 2, 0.0, batch, key)
+    np.testing.assert_allclose(m0["fm_exec"], m0["fm"], rtol=1e-6)
+    # d up to H - 1: recompute by hand from the same draws (d, tau, z as acnet_loss splits the key)
+    dist = DelayDist("uniform", H - 1)
+    _, m = losses.acnet_loss(trainable, frozen, CFG, acfg, FCFG, dist, 2, 0.0, batch, key)
+    kd, kn, kp = jax.random.split(key, 3)
+    d = losses.sample_delay(kd, (4, 2), dist)
+    tau, z = losses._noisy(kn, batch.chunks, FCFG, (4, 2))
+    latent = jax.vmap(model.encode, (None, None, 0, 0))(frozen, CFG, batch.obs, batch.task)
+    pk = jax.random.split(kp, (4, 2))
+    params = acnet.merge(frozen, {"pool": trainable["pool"]})
+
+    def one(lat, x0, d, tau, z, k):
+        res = acnet.residuals(trainable["acnet"], CFG, acfg, x0, d, k)
+        return model.velocity(params, CFG, lat, flow.interpolate(x0, z, tau), tau, res)
+
+    v = jax.vmap(jax.vmap(one, (None, None, 0, 0, 0, 0)))(latent, batch.chunks, d, tau, z, pk)
+    err = np.sum((np.asarray(v) - np.asarray(flow.target_velocity(batch.chunks[:, None], z))) ** 2, -1)
+    keep = np.asarray(batch.mask)[:, None] & (np.arange(H) >= np.asarray(d)[..., None])
+    assert 0 < keep.sum() < keep.size
+    np.testing.assert_allclose(m["fm_exec"], err[keep].mean(), rtol=1e-5)
+    assert abs(float(m["fm_exec"]) - float(m["fm"])) > 1e-6
 
 
 # ---- bad input ---------------------------------------------------------------------------------
