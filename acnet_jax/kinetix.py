@@ -5,8 +5,8 @@
     python -m acnet_jax.kinetix --preset full --run-dir runs/kinetix --stage data,policies
     python -m acnet_jax.kinetix --preset full --run-dir runs/kinetix --stage sweep
 
-Level groups, for device calls shorter than the whole benchmark: the experts stage covers every level once;
-then each group runs data, policies and sweep on its levels in one call, in run-dir/group_<positions>/, and
+Level groups, for device calls shorter than the whole benchmark: each group runs experts (for its levels
+that have none yet), data, policies and sweep on its levels in one call, in run-dir/group_<positions>/, and
 the groups' --out dirs merge into the full table (cells count only once every level has them):
 
     python -m acnet_jax.kinetix --preset full --out runs/g0 --set subset=grasp_easy,hard_lunar_lander --deadline-s 440
@@ -16,8 +16,9 @@ A stage whose artifact is in the run dir is skipped (made with other knobs: an e
 `--force` redoes the named stages and every later one. Budgets are knobs of KinetixPreset
 (acnet_jax.kinetix_stages), e.g. `--set ppo_steps=33554432 demo_transitions=262144`.
 
-Run dir: experts.npz (kept PPO actors, bfloat16, a few MB, + solve rates), data.json (the imitation data
-itself is regenerated from experts.npz and the seed whenever a policy stage must train), base24 / base /
+Run dir: experts/<level>.npz (one level's kept PPO actors, bfloat16, ~1 MB, + solve rates; keyed by the
+level, so any run or group that needs that level reuses it), data.json (the imitation data itself is
+regenerated from the experts and the seed whenever a policy stage must train), base24 / base /
 training_rtc / acnet .ckpt (stacked per level), sweep_cells.jsonl (finished (scheme, e, d) cells: the
 sweep resumes cell by cell), sweep_meta.json (complete or not), sweep.csv when the sweep is complete.
 Outputs (--out): experts.csv, sweep.csv, table.md, success_vs_delay.png, stages.json.
@@ -58,6 +59,7 @@ from acnet_jax import checkpoint, pipeline, plots, sweep
 from acnet_jax import kinetix_stages as ks
 from acnet_jax import kinetix_sweep as kw
 from acnet_jax.kinetix_stages import STAGES, KinetixPreset
+from envs.kinetix import SHIPPED_LEVELS, SUBSTITUTE_CANDIDATES
 
 PRESETS = {
     # The one-session default (~25 min on one H100), sized from the probe's throughputs (module docstring).
@@ -122,6 +124,11 @@ def _write_rows_csv(rows: list[dict], path) -> None:
         w.writerows(rows)
 
 
+def _read_csv(path) -> list[dict]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
 def _read_sweep_csv(path) -> list[dict]:
     ints, strs = {"d", "e", "H", "episodes"}, {"benchmark", "task", "scheme"}
     with open(path) as f:
@@ -129,8 +136,10 @@ def _read_sweep_csv(path) -> list[dict]:
                 for r in csv.DictReader(f)]
 
 
-def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | None, missing=()) -> str:
+def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, solve: dict | None, missing=()) -> str:
     """Paper Table I layout: level-mean success per d at e = max(1, d), avg over d > 0, trained share.
+
+    solve: {level: its best expert's solve rate} (experts.csv), or None.
 
     missing: (scheme, e, d) cells not evaluated (a sweep cut by its time budget); they show as "–".
     """
@@ -163,16 +172,15 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | Non
             avg += "*"
         p_pct = f"{pct.get(s, 0):.1f}" + (f" (~{PAPER_ACNET_PCT})" if s == "acnet" else "")
         out.append(f"| {plots.LABEL.get(s, s)} | " + " | ".join(cells) + f" | {avg} | {jerk} | {hand} | {p_pct} |")
-    if experts:
-        solve = {n: max(v) for n, v in zip(names, experts["solve"])}
-        flagged = [n for n in names if solve[n] < kp.flag_solve]
+    if solve:
+        flagged = [n for n in names if n in solve and solve[n] < kp.flag_solve]
         out += ["", f"Levels whose PPO expert solves < {kp.flag_solve} (kept, flagged): "
                 + (", ".join(f"{n} ({solve[n]:.2f})" for n in flagged) or "none")]
     out += ["", "## Per level: success averaged over d > 0 at e = max(1, d)", "",
             "| Level | Expert | " + " | ".join(plots.LABEL.get(s, s) for s in schemes) + " |",
             "|" + "---|" * (len(schemes) + 2)]
-    for i, n in enumerate(names):
-        ex = f"{max(experts['solve'][i]):.2f}" if experts else "–"
+    for n in names:
+        ex = f"{solve[n]:.2f}" if solve and n in solve else "–"
         vals = []
         for s in schemes:
             v = [r["success"] for r in rows if r["task"] == n and r["scheme"] == s and r["d"] > 0
@@ -192,11 +200,11 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, experts: dict | Non
     return "\n".join(out).rstrip() + "\n"
 
 
-def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, experts: dict | None, out: pathlib.Path,
+def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, solve: dict | None, out: pathlib.Path,
                         missing=(), plot: bool = True) -> None:
     rows = kw.sort_rows(kp, rows)
     sweep.write_csv(rows, out / "sweep.csv")
-    (out / "table.md").write_text(table_md(kp, rows, pct, experts, missing))
+    (out / "table.md").write_text(table_md(kp, rows, pct, solve, missing))
     if not plot:
         return
     head = kw.level_mean_rows(_complete(rows, missing), lambda d: max(1, d))
@@ -218,20 +226,20 @@ def _complete(rows: list[dict], missing) -> list[dict]:
     return [r for r in rows if _cell(r) not in gone]
 
 
-def merge(kp: KinetixPreset, group_outs, out_dir, experts_report: dict | None = None, log=print,
-          others=()) -> list:
+def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
     """One table from level groups' outputs (`--set subset=...` runs); returns the (scheme, e, d) cells missing.
 
     Each group's out dir holds sweep.csv and sweep_meta.json; their sweep knobs must equal kp's but for the
     levels, and together the groups must hold only levels of kp or of `others` (known levels outside the
     table, e.g. the preset's levels outside a --set subset: their rows are left out). A cell counts only when
-    every level of kp has it: incomplete ones stay in sweep.csv and show as missing in the table.
+    every level of kp has it: incomplete ones stay in sweep.csv and show as missing in the table. The experts'
+    solve rates come from each group's experts.csv (its own levels' rows), merged into out_dir/experts.csv.
     """
     def knobs(cfg):
         return {k: v for k, v in cfg.items() if k not in ("levels", "subset")}
 
     want = knobs(json.loads(json.dumps(kp.stage_config("sweep"))))
-    names, rows, owner, pct = ks.level_names(kp), [], {}, None
+    names, rows, owner, pct, expert_rows = ks.level_names(kp), [], {}, None, {}
     for g in map(pathlib.Path, group_outs):
         meta_path = g / "sweep_meta.json"
         if not meta_path.exists() or not (g / "sweep.csv").exists():
@@ -251,6 +259,8 @@ def merge(kp: KinetixPreset, group_outs, out_dir, experts_report: dict | None = 
             if lv in owner:
                 raise ValueError(f"level {lv!r} is in two groups: {owner[lv]} and {g}")
             owner[lv] = g
+        if (g / "experts.csv").exists():
+            expert_rows.update({r["level"]: r for r in _read_csv(g / "experts.csv") if owner.get(r["level"]) == g})
         rows += g_rows
     have: dict = {}
     for r in rows:
@@ -258,7 +268,11 @@ def merge(kp: KinetixPreset, group_outs, out_dir, experts_report: dict | None = 
     missing = [c for c in kw.work_items(kp) if have.get(c, set()) != set(names)]
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    write_sweep_outputs(kp, rows, pct, experts_report, out, missing)
+    expert_rows = [expert_rows[n] for n in names if n in expert_rows]
+    if expert_rows:
+        _write_rows_csv(expert_rows, out / "experts.csv")
+    write_sweep_outputs(kp, rows, pct, {r["level"]: float(r["best_solve"]) for r in expert_rows} or None, out,
+                        missing)
     log(f"[merge] {len(rows)} rows of {len(owner)}/{len(names)} levels from {len(group_outs)} groups; "
         f"{len(missing)} of {len(kw.work_items(kp))} cells incomplete; wrote {out / 'table.md'}")
     return missing
@@ -281,7 +295,7 @@ class _Stages:
 
 def _artifacts(run_dir: pathlib.Path, stage: str, kp: KinetixPreset) -> list[pathlib.Path]:
     g = run_dir / ks.group_dir(kp)  # a level group's data, policies and sweep live in their own sub-dir
-    return {"experts": [run_dir / "experts.npz"], "data": [g / "data.json"],
+    return {"experts": [ks.expert_path(run_dir, lv) for lv in ks.group_preset(kp).levels], "data": [g / "data.json"],
             "policies": [pipeline._ckpt(g, s) for s in ks.POLICY_STAGES],
             "sweep": [g / "sweep_cells.jsonl", g / "sweep.csv", g / "sweep_meta.json"]}[stage]
 
@@ -319,44 +333,39 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
     levels = ks.shard_leading(stack_levels(envs), ks.padded(L))
     g_levels = ks.shard_leading(stack_levels([envs[i] for i in idx]), ks.padded(len(idx))) if kp.subset else levels
     if kp.subset:
-        log(f"[group] data, policies and sweep on {len(idx)} of {L} levels: {', '.join(ks.level_names(kg))} "
+        log(f"[group] experts, data, policies and sweep on {len(idx)} of {L} levels: {', '.join(ks.level_names(kg))} "
             f"(run dir {gdir})")
     k_exp, k_data, k_pol, k_sweep = jax.random.split(jax.random.key(kp.seed), 4)
     did, memo = {}, {}
 
-    # ---- experts
-    exp_path = run_dir / "experts.npz"
-    if "experts" in stages and not exp_path.exists():
-        t = time.perf_counter()
-        experts, report = ks.train_experts(kp, env, levels, k_exp, log)
-        checkpoint.save(exp_path, {"actor": experts["actor"]}, kp.stage_config("experts"),
-                        extra={"report": report, "n_kept": experts["n_kept"].tolist()})
-        size = exp_path.stat().st_size
-        book.record("experts", time.perf_counter() - t, compile_s=report["compile_s"],
-                    env_steps=report["env_steps"], env_steps_per_s=report["env_steps_per_s"],
-                    train_s=report["train_s"], eval_s=report["eval_s"], artifact_mb=size / 2**20)
-        did["experts"] = "trained"
-        log(f"[experts] wrote {exp_path} ({size / 2**20:.1f} MB)")
-
-    def experts():
-        if "experts" not in memo:
-            if not exp_path.exists():
-                raise FileNotFoundError(f"missing {exp_path}: run --stage experts first")
-            params, _, _, extra = checkpoint.load(exp_path, expected_config=kp.stage_config("experts"))
-            memo["experts"] = ({"actor": params["actor"], "n_kept": np.array(extra["n_kept"], np.int32)},
-                               extra["report"])
-        return memo["experts"]
+    # ---- experts: one file per level (ks.expert_path); a group trains only its own levels that lack one
+    if "experts" in stages:
+        todo = [i for i in idx if not ks.expert_path(run_dir, kp.levels[i]).exists()]
+        if todo:
+            t = time.perf_counter()
+            kt = dataclasses.replace(kg, levels=tuple(kp.levels[i] for i in todo))
+            t_levels = ks.shard_leading(stack_levels([envs[i] for i in todo]), ks.padded(len(todo)))
+            experts, report = ks.train_experts(kt, env, t_levels, k_exp, log)
+            paths = ks.save_experts(run_dir, kt, experts, report)
+            size = sum(p.stat().st_size for p in paths)
+            book.record("experts", time.perf_counter() - t, levels=list(kt.levels), compile_s=report["compile_s"],
+                        env_steps=report["env_steps"], env_steps_per_s=report["env_steps_per_s"],
+                        train_s=report["train_s"], eval_s=report["eval_s"], artifact_mb=size / 2**20)
+            did["experts"] = "trained"
+            log(f"[experts] wrote {len(paths)} files to {paths[0].parent} ({size / 2**20:.1f} MB)")
 
     def group_experts():
-        return ks.slice_experts(*experts(), idx) if kp.subset else experts()
+        if "experts" not in memo:
+            memo["experts"] = ks.load_experts(run_dir, kg)
+        return memo["experts"]
 
-    if exp_path.exists():
-        rep = experts()[1]
-        _write_rows_csv(ks.experts_rows(kp, rep), out / "experts.csv")
+    have_experts = all(ks.expert_path(run_dir, lv).exists() for lv in kg.levels)
+    if have_experts:
+        rows = ks.experts_rows(kg, group_experts()[1])
+        _write_rows_csv(rows, out / "experts.csv")
         did.setdefault("experts", "resumed")
-        flagged = [r["level"] for r in ks.experts_rows(kp, rep) if r["flag"]]
-        log(f"[experts] solve rates: " + ", ".join(f"{n} {max(s):.2f}" for n, s in
-                                                    zip(ks.level_names(kp), rep["solve"]))
+        flagged = [r["level"] for r in rows if r["flag"]]
+        log(f"[experts] solve rates: " + ", ".join(f"{r['level']} {r['best_solve']:.2f}" for r in rows)
             + (f"; flagged (< {kp.flag_solve}): {', '.join(flagged)}" if flagged else ""))
 
     # ---- data (kept in memory only; regenerated when a policy stage needs it)
@@ -407,7 +416,8 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
         cells_path, csv_path, meta_path = _artifacts(run_dir, "sweep", kp)
         cfg = kg.stage_config("sweep")
         pct = {s: sweep.trainable_pct(s, run_obj) for s in kg.schemes}
-        ex_report = group_experts()[1] if exp_path.exists() else None
+        solve = {r["level"]: float(r["best_solve"]) for r in ks.experts_rows(kg, group_experts()[1])} \
+            if have_experts else None
 
         def put_meta(text: str):  # run dir (resume state) and out dir (what --merge reads)
             meta_path.write_text(text)
@@ -434,7 +444,7 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                 done[(s, e, d)] = cell_rows
                 # csv and table follow every cell: a run stopped at any point leaves what it finished (the
                 # plot, ~1 s each, only at the end)
-                write_sweep_outputs(kg, [r for rs in done.values() for r in rs], pct, ex_report, out,
+                write_sweep_outputs(kg, [r for rs in done.values() for r in rs], pct, solve, out,
                                     missing=[c for c in kw.work_items(kg) if c not in done], plot=False)
 
             # there from the start: a call cut mid-sweep still leaves a mergeable out dir
@@ -468,10 +478,27 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                         max_delay_batch=kg.max_delay_batch, cells_resumed=n_before,
                         cells_missing=len(timing["missing"]), budget_s=budget)
             did["sweep"] = "evaluated" if complete else f"partial ({len(timing['missing'])} cells left)"
-        write_sweep_outputs(kg, rows, pct, ex_report, out, missing)
+        write_sweep_outputs(kg, rows, pct, solve, out, missing)
         log(f"[sweep] wrote {out / 'sweep.csv'}, {out / 'table.md'}")
         log((out / "table.md").read_text())
     return did
+
+
+def screen_substitutes(kp: KinetixPreset, run_dir, out_dir, log=print, command: str = "") -> dict:
+    """Experts for every substitute candidate (the experts stage at kp's budget), then the chosen stand-ins:
+    {"chosen": {rtc level: candidate}, "best_solve": {candidate: rate}, "levels": the benchmark's levels with
+    the chosen ones in place of SUBSTITUTE_LEVELS}; also written to out_dir/substitutes.json."""
+    cands = tuple(lv for c in SUBSTITUTE_CANDIDATES.values() for lv in c)
+    kc = dataclasses.replace(kp, levels=cands, subset=())
+    run(kc, run_dir, out_dir, ["experts"], log=log, command=command)
+    rows = ks.experts_rows(kc, ks.load_experts(run_dir, kc)[1])
+    best = {r["level"]: float(r["best_solve"]) for r in rows}
+    chosen = ks.choose_substitutes(best)
+    result = {"chosen": chosen, "best_solve": best, "levels": list(SHIPPED_LEVELS) + list(chosen.values()),
+              "flag_solve": kp.flag_solve}
+    (pathlib.Path(out_dir) / "substitutes.json").write_text(json.dumps(result, indent=2))
+    log("[substitutes] " + ", ".join(f"{rtc} -> {lv} ({best[lv]:.2f})" for rtc, lv in chosen.items()))
+    return result
 
 
 def main(argv=None) -> None:
@@ -487,8 +514,12 @@ def main(argv=None) -> None:
     ap.add_argument("--merge", nargs="+", default=None, metavar="GROUP_OUT",
                     help="instead of running: one table from level groups' --out dirs (runs with --set subset=...) "
                          "over the preset's levels, or over --set subset=... when given (rows of the preset's other "
-                         "levels left out); the expert solve rates "
-                         "come from --run-dir's experts.npz when present")
+                         "levels left out); the expert solve rates come from the groups' experts.csv")
+    ap.add_argument("--screen-substitutes", action="store_true",
+                    help="first train the experts of every substitute candidate (envs.kinetix."
+                         "SUBSTITUTE_CANDIDATES) that has none in --run-dir, write their experts.csv and the "
+                         "chosen stand-ins (kinetix_stages.choose_substitutes) to --out/screen/substitutes.json; "
+                         "then run --stage on the chosen four as a level group, in place of SUBSTITUTE_LEVELS")
     ap.add_argument("--xla-cache", default=None, metavar="DIR",
                     help="persistent XLA compilation cache (a rerun, e.g. after a time-out, skips its compiles)")
     args = ap.parse_args(argv)
@@ -498,17 +529,18 @@ def main(argv=None) -> None:
     kp = get_preset(args.preset, args.set)
     argv = sys.argv[1:] if argv is None else argv
     if args.merge:
-        exp_path = pathlib.Path(args.run_dir) / "experts.npz"
-        rep = checkpoint.load(exp_path, expected_config=kp.stage_config("experts"))[3]["report"] \
-            if exp_path.exists() else None
-        if rep is not None and kp.subset:  # a table over the subset's levels (e.g. one group's, re-rendered)
-            rep = ks.slice_report(rep, ks.group_index(kp))
         # --set subset: the table is over those levels; the preset's other levels in the groups are left out
-        missing = merge(ks.group_preset(kp), args.merge, args.out, rep, others=ks.level_names(kp))
+        missing = merge(ks.group_preset(kp), args.merge, args.out, others=ks.level_names(kp))
         print(json.dumps({"merged": len(args.merge), "missing_cells": len(missing)}))
         return
-    did = run(kp, args.run_dir, args.out, parse_stages(args.stage), args.force,
-              command="python -m acnet_jax.kinetix " + " ".join(argv), deadline_s=args.deadline_s)
+    command, deadline_s = "python -m acnet_jax.kinetix " + " ".join(argv), args.deadline_s
+    if args.screen_substitutes:  # then --stage on the chosen four as a level group (a deadline counts from here)
+        t0 = time.perf_counter()
+        res = screen_substitutes(kp, args.run_dir, pathlib.Path(args.out) / "screen", command=command)
+        kp = dataclasses.replace(kp, levels=tuple(res["levels"]), subset=tuple(res["chosen"].values()))
+        deadline_s = max(1e-9, deadline_s - (time.perf_counter() - t0)) if deadline_s else 0.0
+    did = run(kp, args.run_dir, args.out, parse_stages(args.stage), args.force, command=command,
+              deadline_s=deadline_s)
     print(json.dumps(did))
 
 

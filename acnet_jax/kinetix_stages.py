@@ -19,6 +19,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import os
+import pathlib
 import time
 import zlib
 from dataclasses import dataclass, field
@@ -32,7 +33,8 @@ from acnet_jax import acnet as acnet_lib
 from acnet_jax import checkpoint, data, model, optim, pipeline, ppo, schedule, schemes, train
 from acnet_jax.config import DelayDist, FlowConfig, TrainConfig
 from acnet_jax.presets import Preset
-from envs.kinetix import NUM_MOTORS, NUM_THRUSTERS, SHIPPED_LEVELS, SUBSTITUTE_LEVELS
+from envs.kinetix import (NUM_MOTORS, NUM_THRUSTERS, SHIPPED_LEVELS, SUBSTITUTE_CANDIDATES,
+                          SUBSTITUTE_LEVELS)
 
 LEVELS = SHIPPED_LEVELS + SUBSTITUTE_LEVELS
 SCHEMES = ("sync", "naive", "rtc", "bid", "training_rtc", "acnet", "acnet_rtc")
@@ -50,8 +52,9 @@ def _knob(default, stage: str | None):
 class KinetixPreset:
     """Every budget of the benchmark as one flat knob (override on the CLI with --set name=value)."""
     levels: tuple[str, ...] = _knob(LEVELS, "experts")  # names under kinetix/levels/l or level JSON paths
-    # A level group: data, policies and sweep on these of `levels` only (experts still cover all of `levels`),
-    # in their own sub-run-dir; groups that partition `levels` merge into one table (`kinetix --merge`).
+    # A level group: experts, data, policies and sweep on these of `levels` only (experts in run-dir/experts/,
+    # one file per level; the rest in their own sub-run-dir); groups that partition `levels` merge into one
+    # table (`kinetix --merge`).
     # Each group fits a shorter device call than the whole benchmark.
     subset: tuple[str, ...] = _knob((), "data")
     max_steps: int = _knob(256, "experts")
@@ -140,7 +143,7 @@ def group_preset(kp: KinetixPreset) -> KinetixPreset:
 
 
 def group_index(kp: KinetixPreset) -> list[int]:
-    """Positions of the group's levels in kp.levels (rows of the experts' level axis)."""
+    """Positions of the group's levels in kp.levels."""
     return [kp.levels.index(lv) for lv in group_preset(kp).levels]
 
 
@@ -149,16 +152,8 @@ def group_dir(kp: KinetixPreset) -> str:
     return "group_" + "-".join(map(str, group_index(kp))) if kp.subset else ""
 
 
-def slice_experts(experts: dict, report: dict, idx: list[int]) -> tuple[dict, dict]:
-    """The experts and their report restricted to the levels at positions idx (a level group)."""
-    ex = {"actor": jax.tree.map(lambda x: x[np.asarray(idx)], experts["actor"]), "n_kept": experts["n_kept"][idx]}
-    return ex, slice_report(report, idx)
-
-
-def slice_report(report: dict, idx: list[int]) -> dict:
-    """The experts' report (solve rates etc.) restricted to the levels at positions idx."""
-    per_level = ("levels", "solve", "random_solve", "kept", "mixture_solve", "final_train_success")
-    return {k: ([v[i] for i in idx] if k in per_level else v) for k, v in report.items()}
+def _level_ids(kp: KinetixPreset):
+    return jnp.asarray([zlib.crc32(lv.encode()) & 0x7FFFFFFF for lv in kp.levels], jnp.int32)
 
 
 def level_keys(key, kp: KinetixPreset):
@@ -167,8 +162,7 @@ def level_keys(key, kp: KinetixPreset):
     Keyed by the level, not by its place in the run, so a level draws the same random numbers (data, policy
     init and batches, sweep episodes) in a level group as in the run of all levels.
     """
-    ids = jnp.asarray([zlib.crc32(lv.encode()) & 0x7FFFFFFF for lv in kp.levels], jnp.int32)
-    return shard_leading(jax.vmap(jax.random.fold_in, (None, 0))(key, ids), padded(len(kp.levels)))
+    return shard_leading(jax.vmap(jax.random.fold_in, (None, 0))(key, _level_ids(kp)), padded(len(kp.levels)))
 
 
 def level_names(kp: KinetixPreset) -> list[str]:
@@ -263,6 +257,13 @@ def _round_bf16(tree):
     return jax.tree.map(lambda x: x.astype(jnp.bfloat16), tree)
 
 
+def expert_keys(key, kp: KinetixPreset):
+    """(levels x ppo_seeds,) keys, run r = level r // S, seed r % S, keyed by the level (its CRC32 as in
+    level_keys): a level's experts do not depend on the levels trained beside it."""
+    per_level = jax.vmap(jax.random.fold_in, (None, 0))(key, _level_ids(kp))
+    return jax.vmap(lambda k: jax.random.split(k, kp.ppo_seeds))(per_level).reshape(-1)
+
+
 def train_experts(kp: KinetixPreset, env, levels, key, log=print) -> tuple[dict, dict]:
     """PPO on every (level, seed), one program. Returns (experts, report).
 
@@ -272,14 +273,14 @@ def train_experts(kp: KinetixPreset, env, levels, key, log=print) -> tuple[dict,
     cfg = ppo_config(kp)
     L, S = len(kp.levels), kp.ppo_seeds
     R = padded(L * S)
-    run_levels = jax.tree.map(lambda x: jnp.repeat(x, S, axis=0), levels)  # run r: level r // S, seed r % S
+    run_levels = jax.tree.map(lambda x: jnp.repeat(x[:L], S, axis=0), levels)  # run r: level r // S, seed r % S
     k_train, k_eval = jax.random.split(key)
-    run_levels, keys = shard_leading((run_levels, jax.random.split(k_train, L * S)), R)
+    run_levels, keys = shard_leading((run_levels, expert_keys(k_train, kp)), R)
     progress = _PPOProgress(cfg, R, log)
     fn = jax.vmap(lambda lv, k: ppo.make_train(env.with_level(lv), cfg, progress)(k))
     n_eval = kp.expert_eval_envs
     ev = jax.vmap(lambda lv, actor, k: ppo.evaluate(env.with_level(lv), {"actor": actor}, k, n_eval))
-    eval_keys = shard_leading(jax.random.split(k_eval, L * S), R)
+    eval_keys = shard_leading(expert_keys(k_eval, kp), R)
     # The random-policy baseline is each run's untrained init (the same draw as PPO's own init).
     init_actors = shard_leading(jax.vmap(lambda k: ppo.init_params(jax.random.split(k, 3)[0], env.obs_dim,
                                                                    env.action_dim, cfg)["actor"])(keys), R)
@@ -326,7 +327,8 @@ def train_experts(kp: KinetixPreset, env, levels, key, log=print) -> tuple[dict,
 
 def experts_rows(kp: KinetixPreset, report: dict) -> list[dict]:
     """experts.csv rows: per-level solve rates; `flag` marks a level whose best expert is below flag_solve."""
-    subs = dict(zip(SUBSTITUTE_LEVELS, ("catapult", "cartpole_thrust", "catcher_v3", "trampoline")))
+    subs = {lv: rtc for rtc, cands in SUBSTITUTE_CANDIDATES.items() for lv in cands}
+    subs.update(zip(SUBSTITUTE_LEVELS, SUBSTITUTE_CANDIDATES))
     rows = []
     for i, lv in enumerate(level_names(kp)):
         solve = report["solve"][i]
@@ -338,6 +340,61 @@ def experts_rows(kp: KinetixPreset, report: dict) -> list[dict]:
                      "random_solve": round(report["random_solve"][i], 4),
                      "flag": f"below {kp.flag_solve}" if best < kp.flag_solve else ""})
     return rows
+
+
+_PER_LEVEL = ("solve", "random_solve", "kept", "mixture_solve", "final_train_success")
+_PER_RUN = ("compile_s", "train_s", "eval_s", "env_steps", "env_steps_per_s", "eval_env_steps")
+
+
+def expert_config(kp: KinetixPreset) -> dict:
+    """What one level's expert depends on: the experts stage's knobs but which levels trained beside it."""
+    return {k: v for k, v in kp.stage_config("experts").items() if k != "levels"}
+
+
+def expert_path(run_dir, level: str) -> pathlib.Path:
+    """run_dir/experts/<name>.npz, one file per level (a level JSON path: its name + a hash of the path)."""
+    name = os.path.splitext(os.path.basename(level))[0]
+    if name != level:
+        name += f"-{zlib.crc32(level.encode()):08x}"
+    return pathlib.Path(run_dir) / "experts" / f"{name}.npz"
+
+
+def save_experts(run_dir, kp: KinetixPreset, experts: dict, report: dict) -> list[pathlib.Path]:
+    """One checkpoint per level of kp (as train_experts returned them): a run of any levels reuses them."""
+    paths = []
+    for i, lv in enumerate(kp.levels):
+        actor = jax.tree.map(lambda x: np.asarray(x)[i], experts["actor"])
+        extra = {"level": lv, "n_kept": int(experts["n_kept"][i]), "report": {k: report[k][i] for k in _PER_LEVEL},
+                 "trained_with": {"levels": list(kp.levels), **{k: report[k] for k in _PER_RUN}}}
+        paths.append(checkpoint.save(expert_path(run_dir, lv), {"actor": actor}, expert_config(kp), extra=extra))
+    return paths
+
+
+def load_experts(run_dir, kp: KinetixPreset) -> tuple[dict, dict]:
+    """The experts of kp's levels, stacked in kp.levels order, and their report (train_experts' layout)."""
+    paths = [expert_path(run_dir, lv) for lv in kp.levels]
+    missing = [lv for lv, p in zip(kp.levels, paths) if not p.exists()]
+    if missing:
+        raise FileNotFoundError(f"no expert for {', '.join(missing)} in {pathlib.Path(run_dir) / 'experts'}: "
+                                f"run --stage experts first")
+    actors, n_kept, report = [], [], {"levels": list(kp.levels), **{k: [] for k in _PER_LEVEL}}
+    for lv, path in zip(kp.levels, paths):
+        params, _, _, extra = checkpoint.load(path, expected_config=expert_config(kp))
+        if extra["level"] != lv:
+            raise checkpoint.CheckpointError(f"{path} holds the expert of {extra['level']!r}, not {lv!r}")
+        actors.append(params["actor"])
+        n_kept.append(extra["n_kept"])
+        for k in _PER_LEVEL:
+            report[k].append(extra["report"][k])
+    actor = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *actors)
+    return {"actor": actor, "n_kept": np.array(n_kept, np.int32)}, report
+
+
+def choose_substitutes(best_solve: dict) -> dict:
+    """For each RTC level kinetix-env lacks, the first of its candidates (SUBSTITUTE_CANDIDATES, most alike
+    first) with the highest best-seed solve rate; best_solve: {level name: solve rate}."""
+    return {rtc: max(cands, key=lambda lv: (best_solve[lv], -cands.index(lv)))
+            for rtc, cands in SUBSTITUTE_CANDIDATES.items()}
 
 
 # ------------------------------------------------------------------------------------------------ data

@@ -95,6 +95,18 @@ SUBSTITUTE_LEVELS = (
     "h5_flappy_bird",        # trampoline: bounce a body upward (thruster impulses) to a high goal
 )
 
+# Candidates for each of the four, most alike first (the issue asks for stand-ins an expert can solve):
+# PPO at the `full` budget screens them (experiments/gpu/kinetix_substitutes.sh) and
+# acnet_jax.kinetix_stages.choose_substitutes takes the best solved per level. The first choices above
+# failed at that budget (session 2's experts: h0_angrybirds .26, hard_cartpole_thrust .00, h5_flappy_bird
+# .00; hard_pinball .99 stays a candidate).
+SUBSTITUTE_CANDIDATES = {
+    "catapult": ("lever_puzzle", "car_swing_around"),                           # motor arms that fling
+    "cartpole_thrust": ("h4_cartpole", "hard_cartpole_wheels", "h15_swing_up"),  # balance a pole on a cart
+    "catcher_v3": ("hard_pinball",),                                            # paddles meet a ball
+    "trampoline": ("h16_thruster_goal", "h14_simple_thruster", "h12_platformer_1"),  # thrust a body to a goal
+}
+
 NUM_MOTORS = 4
 NUM_THRUSTERS = 2
 

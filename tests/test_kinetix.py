@@ -12,7 +12,7 @@ import pytest
 from flax import struct
 
 from envs.base import TimeStep
-from envs.kinetix import SHIPPED_LEVELS, SUBSTITUTE_LEVELS, KinetixEnv, available_levels
+from envs.kinetix import SHIPPED_LEVELS, SUBSTITUTE_CANDIDATES, SUBSTITUTE_LEVELS, KinetixEnv, available_levels
 from acnet_jax.ppo import PPOConfig, evaluate, init_params, make_train, policy_action
 
 SAT = 5.0  # far outside the action bounds: after noise + clipping the command is exactly at the bound
@@ -49,6 +49,9 @@ def test_levels_shipped():
     for lv in SHIPPED_LEVELS + SUBSTITUTE_LEVELS:
         assert lv in names
     assert not set(SHIPPED_LEVELS) & set(SUBSTITUTE_LEVELS)
+    cands = [lv for c in SUBSTITUTE_CANDIDATES.values() for lv in c]
+    assert list(SUBSTITUTE_CANDIDATES) == ["catapult", "cartpole_thrust", "catcher_v3", "trampoline"]
+    assert len(set(cands)) == len(cands) and set(cands) <= set(names) and not set(cands) & set(SHIPPED_LEVELS)
 
 
 def test_shapes_and_fields(env):

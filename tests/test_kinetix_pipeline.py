@@ -11,6 +11,7 @@ gears is the cheap honest PPO check: a uniform-ish random policy solves it somet
 import csv
 import dataclasses
 import json
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -35,8 +36,12 @@ def piped(tmp_path_factory):
         logs[name] = []
         logs[name + "_did"] = kinetix.run(kp, run_dir, out, stages, log=logs[name].append,
                                           command=f"python -m acnet_jax.kinetix --stage {','.join(stages)}")
-    mtimes = {p.name: p.stat().st_mtime_ns for p in run_dir.iterdir()}
+    mtimes = _mtimes(run_dir)
     return {"kp": kp, "run": run_dir, "out": out, "logs": logs, "mtimes": mtimes}
+
+
+def _mtimes(run_dir):
+    return {str(p.relative_to(run_dir)): p.stat().st_mtime_ns for p in run_dir.rglob("*") if p.is_file()}
 
 
 def _csv(path):
@@ -49,12 +54,13 @@ def test_stages_write_artifacts(piped):
     assert logs["experts_did"] == {"experts": "trained"}
     assert logs["data_did"] == {"experts": "resumed", "data": "collected", "policies": "trained"}
     assert logs["sweep_did"]["sweep"] == "evaluated"
-    for name in ("experts.npz", "data.json", "base24.ckpt", "base.ckpt", "training_rtc.ckpt", "acnet.ckpt",
+    for name in ("experts/gears.npz", "experts/grasp_easy.npz", "data.json", "base24.ckpt", "base.ckpt", "training_rtc.ckpt", "acnet.ckpt",
                  "sweep.csv", "sweep_cells.jsonl", "sweep_meta.json"):
         assert (run_dir / name).exists(), name
     for name in ("experts.csv", "sweep.csv", "table.md", "success_vs_delay.png", "stages.json"):
         assert (out / name).stat().st_size > 0, name
-    assert (run_dir / "experts.npz").stat().st_size < 16 * 2**20
+    assert sorted(p.name for p in (run_dir / "experts").iterdir()) == ["gears.npz", "grasp_easy.npz"]
+    assert (run_dir / "experts" / "gears.npz").stat().st_size < 2**20
     # policies are stacked per level: one leading axis of len(levels)
     params, _, norm, _ = checkpoint.load(run_dir / "base.ckpt")
     assert all(x.shape[0] == len(LEVELS) for x in jax.tree.leaves(params))
@@ -129,12 +135,11 @@ def test_resume_skips_every_stage(piped, capsys):
     printed = capsys.readouterr().out
     assert json.loads(printed.strip().splitlines()[-1]) == {k: "resumed" for k in ks.STAGES}
     assert "[experts] update" not in printed and "compiling" not in printed and "epoch" not in printed
-    assert {p.name: p.stat().st_mtime_ns for p in run_dir.iterdir()} == piped["mtimes"]
+    assert _mtimes(run_dir) == piped["mtimes"]
 
 
 def test_sweep_resumes_cell_by_cell(piped, tmp_path):
     """Finished (scheme, e, d) cells come back from sweep_cells.jsonl; nothing is recompiled or rerun."""
-    import shutil
     run_dir = tmp_path / "run"
     shutil.copytree(piped["run"], run_dir)
     (run_dir / "sweep.csv").unlink()
@@ -150,7 +155,6 @@ def test_sweep_resumes_cell_by_cell(piped, tmp_path):
 
 def test_sweep_cut_by_its_budget_writes_a_partial_table_then_resumes(piped, tmp_path):
     """A sweep out of time leaves csv + table of its finished cells, marked incomplete; a later call completes."""
-    import shutil
     run_dir = tmp_path / "run"
     shutil.copytree(piped["run"], run_dir)
     (run_dir / "sweep.csv").unlink()
@@ -180,7 +184,6 @@ def test_sweep_cut_by_its_budget_writes_a_partial_table_then_resumes(piped, tmp_
 def test_sweep_batched_over_d_equals_one_cell_per_call(piped, tmp_path):
     """The default sweep runs each e = 1 job's d = 0 and 1 in one call vmapped over d; max_delay_batch=1 (one
     unbatched call per cell) gives the same rows: a cell draws the same keys either way."""
-    import shutil
     assert any("7 cells of 2 levels (16 episodes, BID 16) in 3 calls of <= 5 delays; compiling 1 programs" in ln
                for ln in piped["logs"]["sweep"])
     assert any("naive e=1 d=0,1  success" in ln for ln in piped["logs"]["sweep"])
@@ -219,16 +222,16 @@ def _group_out(piped, tmp_path, level):
     meta = json.loads((piped["out"] / "sweep_meta.json").read_text())
     meta["config"]["levels"] = [level]
     (g / "sweep_meta.json").write_text(json.dumps(meta))
+    shutil.copy(piped["out"] / "experts.csv", g)  # every level's row: merge takes only the group's own
     return g
 
 
 def test_level_group_runs_on_its_levels_and_merges(piped, tmp_path):
-    """--set subset=grasp_easy: the experts are the full run's (sliced), data/policies/sweep in group_1/; the
+    """--set subset=grasp_easy: the expert is the full run's (its file), data/policies/sweep in group_1/; the
     group's outputs merge with gears' into the full run's table."""
-    import shutil
     run_dir = tmp_path / "run"
-    run_dir.mkdir()
-    shutil.copy(piped["run"] / "experts.npz", run_dir)
+    (run_dir / "experts").mkdir(parents=True)
+    shutil.copy(piped["run"] / "experts" / "grasp_easy.npz", run_dir / "experts")  # gears' is not needed
     kp = kinetix.get_preset("tiny", ["subset=grasp_easy"])
     assert ks.group_dir(kp) == "group_1" and ks.group_preset(kp).levels == ("grasp_easy",)
     logs = []
@@ -258,8 +261,9 @@ def test_level_group_runs_on_its_levels_and_merges(piped, tmp_path):
 
     merged = tmp_path / "merged"
     full = kinetix.get_preset("tiny")
-    rep = checkpoint.load(run_dir / "experts.npz")[3]["report"]
-    assert kinetix.merge(full, [_group_out(piped, tmp_path, "gears"), tmp_path / "out_g"], merged, rep) == []
+    assert [r["level"] for r in _csv(tmp_path / "out_g" / "experts.csv")] == ["grasp_easy"]
+    assert kinetix.merge(full, [_group_out(piped, tmp_path, "gears"), tmp_path / "out_g"], merged) == []
+    assert _csv(merged / "experts.csv") == _csv(piped["out"] / "experts.csv")  # each group's own level's row
     m = _csv(merged / "sweep.csv")
     assert [r for r in m if r["task"] == "gears"] == [r for r in _csv(piped["out"] / "sweep.csv")
                                                      if r["task"] == "gears"]
@@ -277,13 +281,13 @@ def test_merge_checks_its_groups(piped, tmp_path):
     table = (tmp_path / "m1" / "table.md").read_text()
     assert "**Incomplete sweep**: 7 cells" in table and "| Naive Async" not in table
     assert not (tmp_path / "m1" / "success_vs_delay.png").exists()
-    # a group over its own levels (--set subset): complete, with its expert's solve rate (the report sliced:
-    # grasp_easy is the second level of the experts)
+    # a group over its own levels (--set subset): complete, with its expert's solve rate (the group's
+    # experts.csv)
     grasp = _group_out(piped, tmp_path, "grasp_easy")
     kinetix.main(["--preset", "tiny", "--run-dir", str(piped["run"]), "--out", str(tmp_path / "m0"),
                   "--merge", str(grasp), "--set", "subset=grasp_easy"])
     table = (tmp_path / "m0" / "table.md").read_text()
-    solve = max(checkpoint.load(piped["run"] / "experts.npz")[3]["report"]["solve"][1])
+    solve = float(_csv(piped["out"] / "experts.csv")[1]["best_solve"])
     assert "mean of 1 levels" in table and "Incomplete" not in table and f"| grasp_easy | {solve:.2f} |" in table
     # ... also from groups holding more of the preset's levels: gears' rows are left out of that table
     kinetix.main(["--preset", "tiny", "--run-dir", str(piped["run"]), "--out", str(tmp_path / "m6"),
@@ -347,6 +351,28 @@ def test_full_grid_calls_and_programs():
     assert plan == {1: (144, 16), 5: (69, 24)}
 
 
+def test_screen_substitutes_then_the_chosen_group(piped, tmp_path, monkeypatch, capsys):
+    """--screen-substitutes: experts for every candidate (here the fixture's two, already trained: reused),
+    the best-solved chosen per slot, then --stage on the chosen as a level group of shipped + chosen levels."""
+    run_dir = tmp_path / "run"
+    shutil.copytree(piped["run"] / "experts", run_dir / "experts")
+    cands = {"catapult": ("grasp_easy",), "trampoline": ("grasp_easy", "gears")}
+    monkeypatch.setattr(kinetix, "SUBSTITUTE_CANDIDATES", cands)
+    monkeypatch.setattr(ks, "SUBSTITUTE_CANDIDATES", cands)
+    monkeypatch.setattr(kinetix, "SHIPPED_LEVELS", ("car_launch",))
+    kinetix.main(["--preset", "tiny", "--run-dir", str(run_dir), "--out", str(tmp_path / "out"),
+                  "--screen-substitutes", "--stage", "experts"])
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == {"experts": "resumed"}
+    res = json.loads((tmp_path / "out" / "screen" / "substitutes.json").read_text())
+    best = {r["level"]: float(r["best_solve"]) for r in _csv(piped["out"] / "experts.csv")}
+    assert best["gears"] > best["grasp_easy"]  # the tiny expert learns gears only (test_expert_beats_random...)
+    assert res["chosen"] == {"catapult": "grasp_easy", "trampoline": "gears"} and res["best_solve"] == best
+    assert res["levels"] == ["car_launch", "grasp_easy", "gears"]
+    # the group's experts.csv: its two levels, no car_launch expert needed
+    assert [r["level"] for r in _csv(tmp_path / "out" / "experts.csv")] == ["grasp_easy", "gears"]
+    assert sorted(p.name for p in (run_dir / "experts").iterdir()) == ["gears.npz", "grasp_easy.npz"]
+
+
 def test_stale_artifact_is_an_error(piped, tmp_path):
     kp = kinetix.get_preset("tiny", ["ppo_steps=2048"])
     with pytest.raises(checkpoint.CheckpointError, match="ppo_steps"):
@@ -375,6 +401,48 @@ def test_chunk_targets_match_from_episodes():
     np.testing.assert_allclose(np.asarray(data.unnormalize_act(st, ds.chunks))[..., 0], c[:3], atol=1e-6)
     np.testing.assert_array_equal(np.asarray(ds.mask), m[:3])
     np.testing.assert_array_equal(np.asarray(mask[:, 1]).sum(1), [3, 3, 3, 3, 3, 2, 1])  # env 1: no end
+
+
+def test_expert_keys_are_per_level():
+    """A level's PPO seeds draw the same keys whatever levels train beside it (groups train their own)."""
+    key = jax.random.key(3)
+    two = ks.expert_keys(key, kinetix.get_preset("tiny", ["ppo_seeds=2", "keep_experts=1"]))
+    one = ks.expert_keys(key, kinetix.get_preset("tiny", ["ppo_seeds=2", "keep_experts=1", "levels=grasp_easy"]))
+    data = lambda k: np.asarray(jax.random.key_data(k))  # noqa: E731
+    assert two.shape == (4,) and one.shape == (2,)
+    np.testing.assert_array_equal(data(two[2:]), data(one))  # run r: level r // S, seed r % S
+    assert not np.array_equal(data(two[:2]), data(one)) and not np.array_equal(data(two[0]), data(two[1]))
+
+
+def test_experts_one_file_per_level(tmp_path):
+    """save_experts writes a file per level; load_experts stacks any of them in the asked order and names
+    what is missing or stale."""
+    kp = kinetix.get_preset("tiny")  # levels gears, grasp_easy; keep_experts 1
+    actor = {"w": jnp.arange(2 * 1 * 3, dtype=jnp.bfloat16).reshape(2, 1, 3)}
+    report = {"solve": [[0.5], [0.25]], "random_solve": [0.1, 0.0], "kept": [[0], [0]], "mixture_solve": [0.5, 0.25],
+              "final_train_success": [[0.4], [0.2]], "compile_s": 1.0, "train_s": 2.0, "eval_s": 0.5,
+              "env_steps": 10, "env_steps_per_s": 5.0, "eval_env_steps": 4}
+    paths = ks.save_experts(tmp_path, kp, {"actor": actor, "n_kept": np.array([1, 1], np.int32)}, report)
+    assert [p.name for p in paths] == ["gears.npz", "grasp_easy.npz"]
+    rev = dataclasses.replace(kp, levels=("grasp_easy", "gears"))
+    ex, rep = ks.load_experts(tmp_path, rev)
+    np.testing.assert_array_equal(np.asarray(ex["actor"]["w"], np.float32), np.asarray(actor["w"][::-1], np.float32))
+    assert ex["actor"]["w"].dtype == jnp.bfloat16 and rep["solve"] == [[0.25], [0.5]] and rep["levels"] == list(rev.levels)
+    with pytest.raises(FileNotFoundError, match="no expert for car_launch"):
+        ks.load_experts(tmp_path, kinetix.get_preset("tiny", ["levels=gears,car_launch"]))
+    with pytest.raises(checkpoint.CheckpointError, match="ppo_steps"):
+        ks.load_experts(tmp_path, kinetix.get_preset("tiny", ["ppo_steps=2048"]))
+    assert ks.expert_path(tmp_path, "/x/my_level.json").name.startswith("my_level-")
+
+
+def test_choose_substitutes():
+    """The best-solved candidate per missing RTC level; a tie goes to the more alike (earlier) one."""
+    from envs.kinetix import SUBSTITUTE_CANDIDATES
+    best = {lv: 0.0 for c in SUBSTITUTE_CANDIDATES.values() for lv in c}
+    best.update(car_swing_around=0.9, lever_puzzle=0.9, hard_cartpole_wheels=0.7, h15_swing_up=0.95)
+    chosen = ks.choose_substitutes(best)
+    assert chosen == {"catapult": "lever_puzzle", "cartpole_thrust": "h15_swing_up", "catcher_v3": "hard_pinball",
+                      "trampoline": "h16_thruster_goal"}
 
 
 def test_with_level_under_vmap():

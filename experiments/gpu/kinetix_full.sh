@@ -4,6 +4,8 @@
 #   ACNET_COMMIT=$(git rev-parse --short HEAD) bash experiments/gpu/kinetix_full.sh [--set name=value ...]
 # A level group (data, policies and sweep on some levels, in one call; merge the groups with --merge):
 #   KX_OUT=runs/kinetix_g0 ... kinetix_full.sh --set subset=grasp_easy,hard_lunar_lander --deadline-s 440
+# The four substitute levels, screened first (experts for every candidate, the best solved chosen):
+#   KX_OUT=runs/kinetix_g2 ... kinetix_full.sh --screen-substitutes --deadline-s 470
 # (KX_PRESET=tiny for a dry run of the mechanics)
 source experiments/gpu/setup.sh
 # One pipeline at a time: a call repeated while the last one still runs only watches it.
@@ -14,8 +16,6 @@ out=${KX_OUT:-runs/kinetix_out}
 mkdir -p "$out"
 rm -f runs/kinetix.rc
 [ -f runs/xla_cache.tgz ] && [ ! -d runs/xla_cache ] && tar xzf runs/xla_cache.tgz -C runs  # see watch.sh
-# Resuming from a carried runs/kinetix/experts.npz: keep the committed record of the stage that made it.
-[ -f runs/kinetix/experts.npz ] && cp -n experiments/results/kinetix/stages.json "$out"/ 2>/dev/null
 export PYTHONUNBUFFERED=1 ACNET_COMMIT
 setsid nohup bash -c "python3 -m acnet_jax.kinetix --preset ${KX_PRESET:-full} --run-dir runs/kinetix --out $out \
   --stage all --xla-cache runs/xla_cache $* > runs/kinetix.log 2>&1; echo \$? > runs/kinetix.rc" \
