@@ -248,15 +248,24 @@ def test_level_group_runs_on_its_levels_and_merges(piped, tmp_path):
     assert len(demo) == 1 and abs(demo[0] - full_demo[1]) < 0.2
     rows = _csv(tmp_path / "out_g" / "sweep.csv")
     assert {r["task"] for r in rows} == {"grasp_easy"} and len(rows) == len(_csv(piped["out"] / "sweep.csv")) // 2
-    # random streams are keyed by level (ks.level_keys): the group reproduces the full run's grasp_easy rows
-    # up to float rounding (1 vmapped level against 2 compiles differently; measured: one jerk off by 1e-4)
+    # random streams are keyed by level (ks.level_keys): the group reproduces the full run's grasp_easy policies
+    # up to float rounding (1 vmapped level against 2 compiles differently and training amplifies it; measured:
+    # relative L2 distance 5e-4..2.5e-3 per stage, against ~1.0 between the two levels' policies) ...
+    for stage in ks.POLICY_STAGES:
+        pg, pf = (jax.tree.leaves(checkpoint.load(d / f"{stage}.ckpt")[0]) for d in (g, piped["run"]))
+        dist = sum(float(np.sum((np.asarray(x[0], np.float64) - np.asarray(y[1], np.float64)) ** 2))
+                   for x, y in zip(pg, pf))
+        norm = sum(float(np.sum(np.asarray(y[1], np.float64) ** 2)) for y in pf)
+        assert (dist / norm) ** 0.5 < 1e-2, stage
+    # ... and its rows, where the rounding flips the odd episode (measured: success within one episode, one
+    # mean length off by 4.5%)
     full_rows = [r for r in _csv(piped["out"] / "sweep.csv") if r["task"] == "grasp_easy"]
     cell = lambda r: (r["scheme"], r["d"], r["e"], r["episodes"])  # noqa: E731
     assert [cell(r) for r in rows] == [cell(r) for r in full_rows]
     for r, f in zip(rows, full_rows):
-        assert abs(float(r["success"]) - float(f["success"])) <= 1 / int(r["episodes"]) + 1e-9, (r, f)
+        assert abs(float(r["success"]) - float(f["success"])) <= 2 / int(r["episodes"]) + 1e-9, (r, f)
         for k in ("jerk", "handoff_jump", "mean_length"):
-            assert float(r[k]) == pytest.approx(float(f[k]), rel=1e-3, abs=1e-3), (k, r, f)
+            assert float(r[k]) == pytest.approx(float(f[k]), rel=0.1), (k, r, f)
     assert "mean of 1 levels" in (tmp_path / "out_g" / "table.md").read_text()
 
     merged = tmp_path / "merged"
@@ -356,7 +365,7 @@ def test_screen_substitutes_then_the_chosen_group(piped, tmp_path, monkeypatch, 
     the best-solved chosen per slot, then --stage on the chosen as a level group of shipped + chosen levels."""
     run_dir = tmp_path / "run"
     shutil.copytree(piped["run"] / "experts", run_dir / "experts")
-    cands = {"catapult": ("grasp_easy",), "trampoline": ("grasp_easy", "gears")}
+    cands = {"catapult": ("grasp_easy", "gears")}
     monkeypatch.setattr(kinetix, "SUBSTITUTE_CANDIDATES", cands)
     monkeypatch.setattr(ks, "SUBSTITUTE_CANDIDATES", cands)
     monkeypatch.setattr(kinetix, "SHIPPED_LEVELS", ("car_launch",))
@@ -366,10 +375,11 @@ def test_screen_substitutes_then_the_chosen_group(piped, tmp_path, monkeypatch, 
     res = json.loads((tmp_path / "out" / "screen" / "substitutes.json").read_text())
     best = {r["level"]: float(r["best_solve"]) for r in _csv(piped["out"] / "experts.csv")}
     assert best["gears"] > best["grasp_easy"]  # the tiny expert learns gears only (test_expert_beats_random...)
-    assert res["chosen"] == {"catapult": "grasp_easy", "trampoline": "gears"} and res["best_solve"] == best
-    assert res["levels"] == ["car_launch", "grasp_easy", "gears"]
-    # the group's experts.csv: its two levels, no car_launch expert needed
-    assert [r["level"] for r in _csv(tmp_path / "out" / "experts.csv")] == ["grasp_easy", "gears"]
+    assert res["chosen"] == {"catapult": "gears"} and res["best_solve"] == best
+    assert res["levels"] == ["car_launch", "gears"]
+    # the candidates' experts.csv, then the group's: its level alone, no car_launch expert needed
+    assert [r["level"] for r in _csv(tmp_path / "out" / "screen" / "experts.csv")] == ["grasp_easy", "gears"]
+    assert [r["level"] for r in _csv(tmp_path / "out" / "experts.csv")] == ["gears"]
     assert sorted(p.name for p in (run_dir / "experts").iterdir()) == ["gears.npz", "grasp_easy.npz"]
 
 

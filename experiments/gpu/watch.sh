@@ -4,14 +4,16 @@
 # still brings back the last snapshot; the experts this run trained too (runs/kinetix/experts/, ~1 MB a level).
 limit=${1:-540}; t=0
 out=${KX_OUT:-runs/kinetix_out}
-snap() { cp runs/kinetix.log "$out"/kinetix.log 2>/dev/null; tar czf $OUT/kinetix_out.tgz -C "$(dirname "$out")" "$(basename "$out")"; }
+# the experts this run trained (carried ones are already at home): back as experts.tgz, in every snapshot
+new_experts() { (cd runs/kinetix 2>/dev/null && find experts -name '*.npz' -newer ../kinetix.pid 2>/dev/null); }
+snap() {
+  cp runs/kinetix.log "$out"/kinetix.log 2>/dev/null; tar czf $OUT/kinetix_out.tgz -C "$(dirname "$out")" "$(basename "$out")"
+  e=$(new_experts); [ -n "$e" ] && tar czf $OUT/experts.tgz -C runs/kinetix $e
+}
 while [ ! -f runs/kinetix.rc ] && [ $t -lt $limit ]; do
   sleep 10; t=$((t + 10)); [ $((t % 60)) -eq 0 ] && snap
 done
 snap
-# the experts this run trained (carried ones are already at home): carry them back as runs/kinetix/experts/
-new=$(cd runs/kinetix 2>/dev/null && find experts -name '*.npz' -newer ../kinetix.pid 2>/dev/null)
-[ -n "$new" ] && tar czf $OUT/experts.tgz -C runs/kinetix $new
 # The compilation cache, oldest entries first up to 13 MiB (the carried ones, then data, policies and the sweep's
 # programs in order of first use; the whole cache outgrows the 64 MiB a call carries): carry it back as
 # runs/xla_cache.tgz to skip those compiles on a fresh machine of the same GPU kind (kinetix_full.sh unpacks it).
