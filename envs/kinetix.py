@@ -83,28 +83,27 @@ SHIPPED_LEVELS = (
     "car_launch",
 )
 
-# Stand-ins for the four RTC levels not shipped (catapult, cartpole_thrust, catcher_v3, trampoline):
-# shipped L handmade levels with the closest mechanic, each with a dense distance-to-goal signal for PPO.
-# Like most RTC levels (grasp_easy included) a uniform-random policy solves none of them (0/64 each,
-# measured), so their PPO solvability is a judgement until the expert runs confirm it; levels a random
-# policy already solves sometimes, if one must be swapped out: gears (~0.34), h14_simple_thruster (~0.05).
+# Stand-ins for the four RTC levels not shipped (catapult, cartpole_thrust, catcher_v3, trampoline): shipped L
+# handmade levels with the closest mechanic that our PPO solves at the `full` budget, where one is known.
+# Measured (best of 2 seeds, 512 episodes; experiments/results/kinetix/experts.csv, screen_substitutes/):
+# h0_angrybirds .26, hard_cartpole_thrust .00, hard_pinball .99, h5_flappy_bird .00 (session 2), then
+# h14_simple_thruster 1.00 for trampoline (session 7). No cartpole-like level is solved yet.
 SUBSTITUTE_LEVELS = (
     "h0_angrybirds",         # catapult: a motor arm flings a ball to knock the target off its stand
     "hard_cartpole_thrust",  # cartpole_thrust: the thruster-driven cartpole itself
     "hard_pinball",          # catcher_v3: intercept a falling ball with actuated paddles
-    "h5_flappy_bird",        # trampoline: bounce a body upward (thruster impulses) to a high goal
+    "h14_simple_thruster",   # trampoline: thrust a body to a goal (h5_flappy_bird, the first choice, .00)
 )
 
-# Candidates for each of the four, most alike first (the issue asks for stand-ins an expert can solve):
-# PPO at the `full` budget screens them (experiments/gpu/kinetix_substitutes.sh) and
-# acnet_jax.kinetix_stages.choose_substitutes takes the best solved per level. The first choices above
-# failed at that budget (session 2's experts: h0_angrybirds .26, hard_cartpole_thrust .00, h5_flappy_bird
-# .00; hard_pinball .99 stays a candidate).
+# What `kinetix --screen-substitutes` (experiments/gpu/kinetix_group.sh substitutes) trains experts for and
+# chooses from (acnet_jax.kinetix_stages.choose_substitutes: the best solved per level, ties to the earlier,
+# more alike one). Screened and dropped, solve .00-.01 (session 7): lever_puzzle, h4_cartpole,
+# h16_thruster_goal; hard_cartpole_thrust and h5_flappy_bird (.00, session 2).
 SUBSTITUTE_CANDIDATES = {
-    "catapult": ("lever_puzzle", "car_swing_around"),                           # motor arms that fling
-    "cartpole_thrust": ("h4_cartpole", "hard_cartpole_wheels", "h15_swing_up"),  # balance a pole on a cart
-    "catcher_v3": ("hard_pinball",),                                            # paddles meet a ball
-    "trampoline": ("h16_thruster_goal", "h14_simple_thruster", "h12_platformer_1"),  # thrust a body to a goal
+    "catapult": ("car_swing_around", "h0_angrybirds"),           # motor arms that fling
+    "cartpole_thrust": ("hard_cartpole_wheels", "h15_swing_up"),  # balance a pole on a cart
+    "catcher_v3": ("hard_pinball",),                              # paddles meet a ball
+    "trampoline": ("h14_simple_thruster",),                       # thrust a body upward to a goal
 }
 
 NUM_MOTORS = 4

@@ -54,7 +54,8 @@ def test_stages_write_artifacts(piped):
     assert logs["experts_did"] == {"experts": "trained"}
     assert logs["data_did"] == {"experts": "resumed", "data": "collected", "policies": "trained"}
     assert logs["sweep_did"]["sweep"] == "evaluated"
-    for name in ("experts/gears.npz", "experts/grasp_easy.npz", "data.json", "base24.ckpt", "base.ckpt", "training_rtc.ckpt", "acnet.ckpt",
+    for name in ("experts/gears.npz", "experts/grasp_easy.npz", "data.json", "base24.ckpt", "base.ckpt",
+                 "training_rtc.ckpt", "acnet.ckpt",
                  "sweep.csv", "sweep_cells.jsonl", "sweep_meta.json"):
         assert (run_dir / name).exists(), name
     for name in ("experts.csv", "sweep.csv", "table.md", "success_vs_delay.png", "stages.json"):
@@ -437,7 +438,8 @@ def test_experts_one_file_per_level(tmp_path):
     rev = dataclasses.replace(kp, levels=("grasp_easy", "gears"))
     ex, rep = ks.load_experts(tmp_path, rev)
     np.testing.assert_array_equal(np.asarray(ex["actor"]["w"], np.float32), np.asarray(actor["w"][::-1], np.float32))
-    assert ex["actor"]["w"].dtype == jnp.bfloat16 and rep["solve"] == [[0.25], [0.5]] and rep["levels"] == list(rev.levels)
+    assert ex["actor"]["w"].dtype == jnp.bfloat16 and rep["solve"] == [[0.25], [0.5]]
+    assert rep["levels"] == list(rev.levels)
     with pytest.raises(FileNotFoundError, match="no expert for car_launch"):
         ks.load_experts(tmp_path, kinetix.get_preset("tiny", ["levels=gears,car_launch"]))
     with pytest.raises(checkpoint.CheckpointError, match="ppo_steps"):
@@ -449,10 +451,12 @@ def test_choose_substitutes():
     """The best-solved candidate per missing RTC level; a tie goes to the more alike (earlier) one."""
     from envs.kinetix import SUBSTITUTE_CANDIDATES
     best = {lv: 0.0 for c in SUBSTITUTE_CANDIDATES.values() for lv in c}
-    best.update(car_swing_around=0.9, lever_puzzle=0.9, hard_cartpole_wheels=0.7, h15_swing_up=0.95)
+    best.update(car_swing_around=0.3, h0_angrybirds=0.3, hard_cartpole_wheels=0.7, h15_swing_up=0.95)
     chosen = ks.choose_substitutes(best)
-    assert chosen == {"catapult": "lever_puzzle", "cartpole_thrust": "h15_swing_up", "catcher_v3": "hard_pinball",
-                      "trampoline": "h16_thruster_goal"}
+    assert chosen == {"catapult": "car_swing_around", "cartpole_thrust": "h15_swing_up",
+                      "catcher_v3": "hard_pinball", "trampoline": "h14_simple_thruster"}
+    best["h0_angrybirds"] = 0.31
+    assert ks.choose_substitutes(best)["catapult"] == "h0_angrybirds"
 
 
 def test_with_level_under_vmap():
