@@ -359,13 +359,14 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
             memo["experts"] = ks.load_experts(run_dir, kg)
         return memo["experts"]
 
-    have_experts = all(ks.expert_path(run_dir, lv).exists() for lv in kg.levels)
-    if have_experts:
-        rows = ks.experts_rows(kg, group_experts()[1])
-        _write_rows_csv(rows, out / "experts.csv")
+    solve = None  # {level: best expert's solve rate}, for the tables
+    if all(ks.expert_path(run_dir, lv).exists() for lv in kg.levels):
+        ex_rows = ks.experts_rows(kg, group_experts()[1])
+        _write_rows_csv(ex_rows, out / "experts.csv")
         did.setdefault("experts", "resumed")
-        flagged = [r["level"] for r in rows if r["flag"]]
-        log(f"[experts] solve rates: " + ", ".join(f"{r['level']} {r['best_solve']:.2f}" for r in rows)
+        solve = {r["level"]: float(r["best_solve"]) for r in ex_rows}
+        flagged = [r["level"] for r in ex_rows if r["flag"]]
+        log(f"[experts] solve rates: " + ", ".join(f"{n} {v:.2f}" for n, v in solve.items())
             + (f"; flagged (< {kp.flag_solve}): {', '.join(flagged)}" if flagged else ""))
 
     # ---- data (kept in memory only; regenerated when a policy stage needs it)
@@ -416,8 +417,6 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
         cells_path, csv_path, meta_path = _artifacts(run_dir, "sweep", kp)
         cfg = kg.stage_config("sweep")
         pct = {s: sweep.trainable_pct(s, run_obj) for s in kg.schemes}
-        solve = {r["level"]: float(r["best_solve"]) for r in ks.experts_rows(kg, group_experts()[1])} \
-            if have_experts else None
 
         def put_meta(text: str):  # run dir (resume state) and out dir (what --merge reads)
             meta_path.write_text(text)
