@@ -330,8 +330,11 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
     book = _Stages(out / "stages.json", command)
     envs = [KinetixEnv(lv, action_noise=kp.action_noise, max_steps=kp.max_steps) for lv in kp.levels]
     env, L = envs[0], len(envs)
-    levels = ks.shard_leading(stack_levels(envs), ks.padded(L))
-    g_levels = ks.shard_leading(stack_levels([envs[i] for i in idx]), ks.padded(len(idx))) if kp.subset else levels
+
+    def stacked(ix):  # the levels at positions ix as one padded, sharded level axis
+        return ks.shard_leading(stack_levels([envs[i] for i in ix]), ks.padded(len(ix)))
+
+    g_levels = stacked(idx)
     if kp.subset:
         log(f"[group] experts, data, policies and sweep on {len(idx)} of {L} levels: {', '.join(ks.level_names(kg))} "
             f"(run dir {gdir})")
@@ -344,8 +347,7 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
         if todo:
             t = time.perf_counter()
             kt = dataclasses.replace(kg, levels=tuple(kp.levels[i] for i in todo))
-            t_levels = ks.shard_leading(stack_levels([envs[i] for i in todo]), ks.padded(len(todo)))
-            experts, report = ks.train_experts(kt, env, t_levels, k_exp, log)
+            experts, report = ks.train_experts(kt, env, stacked(todo), k_exp, log)
             paths = ks.save_experts(run_dir, kt, experts, report)
             size = sum(p.stat().st_size for p in paths)
             book.record("experts", time.perf_counter() - t, levels=list(kt.levels), compile_s=report["compile_s"],
@@ -489,9 +491,8 @@ def screen_substitutes(kp: KinetixPreset, run_dir, out_dir, log=print, command: 
     the chosen ones in place of SUBSTITUTE_LEVELS}; also written to out_dir/substitutes.json."""
     cands = tuple(lv for c in SUBSTITUTE_CANDIDATES.values() for lv in c)
     kc = dataclasses.replace(kp, levels=cands, subset=())
-    run(kc, run_dir, out_dir, ["experts"], log=log, command=command)
-    rows = ks.experts_rows(kc, ks.load_experts(run_dir, kc)[1])
-    best = {r["level"]: float(r["best_solve"]) for r in rows}
+    run(kc, run_dir, out_dir, ["experts"], log=log, command=command)  # writes the candidates' experts.csv
+    best = {r["level"]: float(r["best_solve"]) for r in _read_csv(pathlib.Path(out_dir) / "experts.csv")}
     chosen = ks.choose_substitutes(best)
     result = {"chosen": chosen, "best_solve": best, "levels": list(SHIPPED_LEVELS) + list(chosen.values()),
               "flag_solve": kp.flag_solve}
