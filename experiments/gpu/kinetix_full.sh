@@ -2,7 +2,7 @@
 # GPU: the Kinetix benchmark (`--preset full`, every stage) started in the background so it can outlive one
 # 10-minute device call; follow it with experiments/gpu/watch.sh, which also brings the outputs back.
 #   ACNET_COMMIT=$(git rev-parse --short HEAD) bash experiments/gpu/kinetix_full.sh [--set name=value ...]
-# A level group (data, policies and sweep on some levels, in one call; merge the groups with --merge):
+# A level group (experts, data, policies and sweep on some levels; merge the groups with --merge):
 #   KX_OUT=runs/kinetix_g0 ... kinetix_full.sh --set subset=grasp_easy,hard_lunar_lander --deadline-s 440
 # The four substitute levels, screened first (experts for every candidate, the best solved chosen):
 #   KX_OUT=runs/kinetix_g2 ... kinetix_full.sh --screen-substitutes --deadline-s 470

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Here, not on the GPU machine: build .whl/ (git-ignored, ~34 MB), the wheels the device lacks beside its own
 # JAX, at the versions of requirements.lock, for its Python 3.12. Nothing under runs/ or .whl/ outlives a
-# session's checkout, so each session builds it once (about a minute):  bash experiments/gpu/wheels.sh
+# session's checkout, so each session builds it once (seconds; after `make install`):  bash experiments/gpu/wheels.sh
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 pip="${PIP:-.venv/bin/pip}"
