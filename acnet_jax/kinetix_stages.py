@@ -393,6 +393,9 @@ def load_experts(run_dir, kp: KinetixPreset) -> tuple[dict, dict]:
 def choose_substitutes(best_solve: dict) -> dict:
     """For each RTC level kinetix-env lacks, the first of its candidates (SUBSTITUTE_CANDIDATES, most alike
     first) with the highest best-seed solve rate; best_solve: {level name: solve rate}."""
+    missing = [lv for c in SUBSTITUTE_CANDIDATES.values() for lv in c if lv not in best_solve]
+    if missing:
+        raise ValueError(f"no solve rate for substitute candidate(s) {missing}: screen them first")
     return {rtc: max(cands, key=lambda lv: (best_solve[lv], -cands.index(lv)))
             for rtc, cands in SUBSTITUTE_CANDIDATES.items()}
 

@@ -457,6 +457,9 @@ def test_choose_substitutes():
                       "catcher_v3": "hard_pinball", "trampoline": "h14_simple_thruster"}
     best["h0_angrybirds"] = 0.31
     assert ks.choose_substitutes(best)["catapult"] == "h0_angrybirds"
+    del best["hard_pinball"]
+    with pytest.raises(ValueError, match="hard_pinball"):
+        ks.choose_substitutes(best)
 
 
 def test_with_level_under_vmap():
