@@ -7,7 +7,7 @@ PRESET  ?= testbed
 RUN_DIR ?= runs/$(PRESET)
 SWEEP_ARGS ?= --mcap
 
-.PHONY: install test train eval-sweep bench demo kinetix clean
+.PHONY: install test train eval-sweep bench demo kinetix acnet-gap clean
 
 $(STAMP): requirements.lock pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -37,6 +37,10 @@ bench: install
 ## Kinetix (paper Table I): experts, data, policies, sweep; resumable (STAGE=experts|data|policies|sweep).
 kinetix: install
 	$(BIN)/python -m acnet_jax.kinetix --preset $(or $(KINETIX_PRESET),full) --run-dir runs/kinetix --stage $(or $(STAGE),all) $(KINETIX_ARGS)
+
+## Diagnostic: naive and ACNet on the epoch-24 and epoch-32 bases, ACNet 8 vs 24 epochs (trains `make train` first).
+acnet-gap: install
+	$(BIN)/python experiments/acnet_gap.py --preset $(PRESET) --run-dir $(RUN_DIR)
 
 ## The main job on the embedded default: train, then sweep.
 demo: train eval-sweep

@@ -95,6 +95,18 @@ def _ckpt(run_dir, name) -> pathlib.Path:
     return pathlib.Path(run_dir) / f"{name}.ckpt"
 
 
+def stage_keys(seed: int):
+    """(demos, base24, base, training_rtc, acnet) keys of a run's seed (experiments re-derive them)."""
+    return jax.random.split(jax.random.key(seed), 5)
+
+
+def dataset(p: Preset, env, demos_fn, key):
+    """Demos -> (chunk dataset, normalisation stats, expert success rate); deterministic in key."""
+    demos = jax.device_get(demos_fn(env, key, p.demos))
+    ds, stats = data.from_episodes(demos["obs"], demos["actions"], demos["valid"], p.horizon)
+    return ds, stats, float(np.mean(demos["success"]))
+
+
 def train_run(p: Preset, env, run_dir, demos_fn, seed: int = 0, force: bool = False, log=print) -> dict:
     """Run (or resume) every stage; returns the summary dict (also written to run_dir/train_summary.json)."""
     run_dir = pathlib.Path(run_dir)
@@ -104,15 +116,12 @@ def train_run(p: Preset, env, run_dir, demos_fn, seed: int = 0, force: bool = Fa
     if force:
         for s in STAGES:
             _ckpt(run_dir, s).unlink(missing_ok=True)
-    key = jax.random.key(seed)
-    kdemo, k1, k2, k3, k4 = jax.random.split(key, 5)
+    kdemo, k1, k2, k3, k4 = stage_keys(seed)
     timings, hist = {}, {}
 
     t0 = time.perf_counter()
-    demos = jax.device_get(demos_fn(env, kdemo, p.demos))
+    ds, stats, demo_success = dataset(p, env, demos_fn, kdemo)
     timings["demos_s"] = time.perf_counter() - t0
-    ds, stats = data.from_episodes(demos["obs"], demos["actions"], demos["valid"], p.horizon)
-    demo_success = float(np.mean(demos["success"]))
     log(f"[data] {p.demos} demos ({demo_success:.2%} expert success), {ds.size} chunks, "
         f"{timings['demos_s']:.1f}s")
     norm = stats.to_dict()

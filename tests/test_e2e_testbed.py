@@ -102,3 +102,28 @@ def test_mismatched_config_is_refused(trained):
     other = dataclasses.replace(PRESET, width=PRESET.width * 2)
     with pytest.raises(checkpoint.CheckpointError, match="width"):
         pipeline.load_run(other, env, run_dir)
+
+
+def test_acnet_gap_variants_resume_and_pair_with_the_sweep(trained, swept):
+    """experiments/acnet_gap.py: the 24-epoch adapter starts as the tables' 8-epoch one, its checkpoints resume,
+    and its naive@base32 / acnet8@base24 cells are the sweep's naive / acnet cells (same programs, same keys)."""
+    from experiments import acnet_gap
+    env, run_dir, _ = trained
+    tv = acnet_gap.train_variants(PRESET, env, run_dir, scripted_demos, seed=0, log=lambda s: None)
+    a8 = checkpoint.load(run_dir / "acnet.ckpt")[3]["history"]
+    a24 = tv["history"]["acnet24@base24"]
+    assert len(a24) == 3 * len(a8) == 3 * PRESET.train.extra_epochs
+    np.testing.assert_allclose([h["loss"] for h in a24[:len(a8)]], [h["loss"] for h in a8], rtol=1e-5)
+    assert a24[-1]["loss"] < a24[0]["loss"]
+    logs = []
+    acnet_gap.train_variants(PRESET, env, run_dir, scripted_demos, seed=0, log=logs.append)
+    assert sum("resumed" in line for line in logs) == len(pipeline.STAGES) + 2
+    rows = acnet_gap.sweep_variants(PRESET, env, tv["run"], tv["policies"], log=lambda s: None)
+    assert [(r["scheme"], r["d"]) for r in rows] == [(v, d) for v in acnet_gap.VARIANTS for d in PRESET.delays]
+    ref = {(r["scheme"], r["d"]): r for r in swept[1]}
+    for name, scheme in (("naive@base32", "naive"), ("acnet8@base24", "acnet")):
+        for r in (r for r in rows if r["scheme"] == name):
+            assert r["success"] == ref[scheme, r["d"]]["success"]
+            np.testing.assert_allclose(r["jerk"], ref[scheme, r["d"]]["jerk"], rtol=1e-6)
+    table = acnet_gap.table_md(rows, PRESET.delays, tv["history"])
+    assert all(v in table for v in acnet_gap.VARIANTS)
