@@ -14,14 +14,15 @@ LABEL = {"sync": "Sync", "naive": "Naive Async", "rtc": "RTC", "rtc_hard": "RTC 
          "training_rtc": "Training-RTC", "acnet": "ACNet", "acnet_rtc": "ACNet + RTC"}
 
 
-def success_vs_delay(rows: list[dict], path, title: str) -> None:
+def success_vs_delay(rows: list[dict], path, title: str, style: dict | None = None) -> None:
+    """One line per scheme (style: {scheme: (colour, linestyle)}, default STYLE)."""
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     for scheme in dict.fromkeys(r["scheme"] for r in rows):
         rs = sorted((r for r in rows if r["scheme"] == scheme), key=lambda r: r["d"])
         d = np.array([r["d"] for r in rs])
         s = np.array([r["success"] for r in rs])
         se = np.array([r["success_se"] for r in rs])
-        c, ls = STYLE.get(scheme, ("gray", "-"))
+        c, ls = (style or STYLE).get(scheme, ("gray", "-"))
         ax.errorbar(d, s, yerr=se, color=c, ls=ls, marker="o", ms=4, capsize=2, label=LABEL.get(scheme, scheme))
     ax.set_xlabel("inference delay d (control steps)")
     ax.set_ylabel("success rate")

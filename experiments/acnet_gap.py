@@ -32,6 +32,8 @@ from acnet_jax import acnet as acnet_lib
 from acnet_jax import checkpoint, deploy, pipeline, plots, presets, sweep, train
 
 VARIANTS = ("naive@base24", "naive@base32", "acnet8@base24", "acnet24@base24", "acnet8@base32")
+STYLE = {"naive@base24": ("tab:red", "--"), "naive@base32": ("tab:red", "-"), "acnet8@base24": ("tab:green", "-"),
+         "acnet24@base24": ("tab:olive", "-."), "acnet8@base32": ("tab:cyan", "-")}
 
 
 def train_variants(p, env, run_dir, demos_fn, seed=0, log=print) -> dict:
@@ -123,8 +125,8 @@ def main(argv=None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     sweep.write_csv(rows, out / "sweep.csv")
     (out / "table.md").write_text(table_md(rows, p.delays, hist))
-    plots.success_vs_delay(rows, out / "success_vs_delay.png",
-                           f"{p.benchmark}: ACNet vs naive, which base (H={p.horizon}, e={p.e}, {p.eval_envs} ep/cell)")
+    title = f"{p.benchmark}: ACNet vs naive, which base (H={p.horizon}, e={p.e}, {p.eval_envs} ep/cell)"
+    plots.success_vs_delay(rows, out / "success_vs_delay.png", title, STYLE)
     meta = {"command": "python experiments/acnet_gap.py " + " ".join(sys.argv[1:] if argv is None else argv),
             "provenance": pipeline.provenance(), "wall_s": time.perf_counter() - t0, "preset": args.preset,
             "eval_envs": p.eval_envs, "history": hist}
