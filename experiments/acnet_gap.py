@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import pathlib
 import sys
@@ -36,6 +37,13 @@ STYLE = {"naive@base24": ("tab:red", "--"), "naive@base32": ("tab:red", "-"), "a
          "acnet24@base24": ("tab:olive", "-."), "acnet8@base32": ("tab:cyan", "-")}
 
 
+def _fingerprint(tree) -> str:
+    h = hashlib.sha256()
+    for x in jax.tree.leaves(tree):
+        h.update(np.ascontiguousarray(np.asarray(x)).tobytes())
+    return h.hexdigest()
+
+
 def train_variants(p, env, run_dir, demos_fn, seed=0, log=print) -> dict:
     """{variant: (scheme, params for deploy)} plus the ACNet variants' loss histories."""
     pipeline.train_run(p, env, run_dir, demos_fn, seed=seed, log=log)
@@ -48,13 +56,16 @@ def train_variants(p, env, run_dir, demos_fn, seed=0, log=print) -> dict:
     def acnet_variant(name, base, epochs):
         nonlocal ds
         pv = dataclasses.replace(p, train=dataclasses.replace(p.train, extra_epochs=epochs))
-        rc = pipeline.run_config(pv, run.cfg)
+        # the base's fingerprint too: a retrained base (make train --force) makes these stale
+        rc = json.loads(json.dumps({**pipeline.run_config(pv, run.cfg), "base_sha256": _fingerprint(base)}))
         path = pathlib.Path(run_dir) / f"gap_{name.replace('@', '_')}.ckpt"
         if path.exists():
-            params, _, _, extra = checkpoint.load(path, expected_config=rc)
-            log(f"[{name}] resumed from {path}")
-            hist[name] = extra["history"]
-            return params["trainable"]
+            params, config, _, extra = checkpoint.load(path)
+            if config == rc:
+                log(f"[{name}] resumed from {path}")
+                hist[name] = extra["history"]
+                return params["trainable"]
+            log(f"[{name}] {path} was trained on another base or config: retraining")
         if ds is None:
             ds = pipeline.dataset(p, env, demos_fn, kdemo)[0]
         _, trainable, h = train.stage_acnet(ds, base, run.cfg, p.acnet, p.flow, pv.train, kacnet, log)

@@ -118,6 +118,17 @@ def test_acnet_gap_variants_resume_and_pair_with_the_sweep(trained, swept):
     logs = []
     acnet_gap.train_variants(PRESET, env, run_dir, scripted_demos, seed=0, log=logs.append)
     assert sum("resumed" in line for line in logs) == len(pipeline.STAGES) + 2
+    # a variant trained on another base is retrained, not resumed
+    stale = run_dir / "gap_acnet8_base32.ckpt"
+    params, config, norm, extra = checkpoint.load(stale)
+    checkpoint.save(stale, params, {**config, "base_sha256": "0" * 64}, norm, extra)
+    logs = []
+    again = acnet_gap.train_variants(PRESET, env, run_dir, scripted_demos, seed=0, log=logs.append)
+    assert any("trained on another base" in line for line in logs)
+    assert sum("resumed" in line for line in logs) == len(pipeline.STAGES) + 1
+    assert checkpoint.load(stale)[1] == config
+    np.testing.assert_allclose([h["loss"] for h in again["history"]["acnet8@base32"]],
+                               [h["loss"] for h in tv["history"]["acnet8@base32"]], rtol=1e-5)
     rows = acnet_gap.sweep_variants(PRESET, env, tv["run"], tv["policies"], log=lambda s: None)
     assert [(r["scheme"], r["d"]) for r in rows] == [(v, d) for v in acnet_gap.VARIANTS for d in PRESET.delays]
     ref = {(r["scheme"], r["d"]): r for r in swept[1]}
