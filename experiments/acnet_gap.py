@@ -120,13 +120,13 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="testbed", choices=sorted(presets.PRESETS))
     ap.add_argument("--run-dir", default=None, help="default runs/<preset>")
-    ap.add_argument("--out", default=None, help="default experiments/results/<benchmark>_acnet_gap")
+    ap.add_argument("--out", default=None, help="default experiments/results/<preset>_acnet_gap")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     p = presets.get(args.preset)
     env = presets.make_env(p)
     run_dir = args.run_dir or f"runs/{args.preset}"
-    out = pathlib.Path(args.out or f"experiments/results/{p.benchmark}_acnet_gap")
+    out = pathlib.Path(args.out or f"experiments/results/{args.preset}_acnet_gap")  # tiny: not over testbed's
     t0 = time.perf_counter()
     tv = train_variants(p, env, run_dir, scripted_demos, args.seed)
     # the adapter's loss history of the tables' ACNet, from its checkpoint
