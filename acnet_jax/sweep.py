@@ -59,6 +59,11 @@ def table_md(rows, run, delays) -> str:
     return "\n".join(lines) + "\n"
 
 
+def cell_keys(seed: int, d: int, n: int):
+    """The n episodes' keys of every cell at delay d: shared by all schemes (paired comparison)."""
+    return jax.random.split(jax.random.fold_in(jax.random.key(seed), d), n)
+
+
 def run_sweep(p, env, run, out_dir, seed=0, mcap=False, mcap_episodes=3, log=print) -> list[dict]:
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -74,7 +79,7 @@ def run_sweep(p, env, run, out_dir, seed=0, mcap=False, mcap_episodes=3, log=pri
         fn = fns[scheme]
         params = run.scheme_params(scheme)
         for d in p.delays:
-            keys = jax.random.split(jax.random.fold_in(jax.random.key(seed), d), p.eval_envs)
+            keys = cell_keys(seed, d, p.eval_envs)
             if scheme == "sync" and d != p.delays[0]:
                 # The robot waits for every chunk, so env-step outcomes do not depend on d (the cost is wall
                 # time, in the bench): reuse the first cell instead of re-simulating identical episodes.

@@ -45,13 +45,13 @@ def _fingerprint(tree) -> str:
 
 
 def train_variants(p, env, run_dir, demos_fn, seed=0, log=print) -> dict:
-    """{variant: (scheme, params for deploy)} plus the ACNet variants' loss histories."""
+    """{variant: (scheme, params for deploy)} plus every ACNet variant's loss history."""
     pipeline.train_run(p, env, run_dir, demos_fn, seed=seed, log=log)
     run = pipeline.load_run(p, env, run_dir)
     b24 = checkpoint.load(pathlib.Path(run_dir) / "base24.ckpt")[0]["params"]
     kdemo, _, _, _, kacnet = pipeline.stage_keys(seed)
     ds = None
-    hist = {}
+    hist = {"acnet8@base24": checkpoint.load(pathlib.Path(run_dir) / "acnet.ckpt")[3]["history"]}
 
     def acnet_variant(name, base, epochs):
         nonlocal ds
@@ -95,8 +95,7 @@ def sweep_variants(p, env, run, policies: dict, seed=0, log=print) -> list[dict]
     rows, t0 = [], time.perf_counter()
     for name, (scheme, params) in policies.items():
         for d in p.delays:
-            keys = jax.random.split(jax.random.fold_in(jax.random.key(seed), d), p.eval_envs)  # = sweep.run_sweep
-            tr = jax.device_get(fns[scheme](params, keys, d))
+            tr = jax.device_get(fns[scheme](params, sweep.cell_keys(seed, d, p.eval_envs), d))
             rows.append(sweep.cell_row(p, env.name, name, d, p.e, tr))
             log(f"[gap] {name:>15} d={d}  success {rows[-1]['success']:.3f}  ({len(rows)}/"
                 f"{len(policies) * len(p.delays)}, {time.perf_counter() - t0:.0f}s)")
@@ -129,9 +128,7 @@ def main(argv=None) -> None:
     out = pathlib.Path(args.out or f"experiments/results/{args.preset}_acnet_gap")  # tiny: not over testbed's
     t0 = time.perf_counter()
     tv = train_variants(p, env, run_dir, scripted_demos, args.seed)
-    # the adapter's loss history of the tables' ACNet, from its checkpoint
-    hist = dict(tv["history"])
-    hist["acnet8@base24"] = checkpoint.load(pathlib.Path(run_dir) / "acnet.ckpt")[3]["history"]
+    hist = tv["history"]
     rows = sweep_variants(p, env, tv["run"], tv["policies"], args.seed)
     out.mkdir(parents=True, exist_ok=True)
     sweep.write_csv(rows, out / "sweep.csv")
