@@ -84,21 +84,23 @@ SHIPPED_LEVELS = (
 )
 
 # Stand-ins for the four RTC levels not shipped (catapult, cartpole_thrust, catcher_v3, trampoline): shipped L
-# handmade levels with the closest mechanic that our PPO solves at the `full` budget, where one is known.
-# Measured (best of 2 seeds, 512 episodes; experiments/results/kinetix/experts.csv, screen_substitutes/):
-# h0_angrybirds .26, hard_cartpole_thrust .00, hard_pinball .99, h5_flappy_bird .00 (session 2), then
-# h14_simple_thruster 1.00 for trampoline (session 7). No cartpole-like level is solved yet.
+# handmade levels with the closest mechanic, chosen by the screen (`kinetix --screen-substitutes`, session 10,
+# experiments/results/kinetix/groups/kinetix_g2/screen/substitutes.json; tests/test_kinetix.py checks the two
+# agree): the best solve of 2 PPO seeds x 512 episodes among SUBSTITUTE_CANDIDATES. No catapult-like or
+# cartpole-like candidate reached 0.5, so two of the four are flagged in the results, not dropped.
 SUBSTITUTE_LEVELS = (
-    "h0_angrybirds",         # catapult: a motor arm flings a ball to knock the target off its stand
-    "hard_cartpole_thrust",  # cartpole_thrust: the thruster-driven cartpole itself
-    "hard_pinball",          # catcher_v3: intercept a falling ball with actuated paddles
-    "h14_simple_thruster",   # trampoline: thrust a body to a goal (h5_flappy_bird, the first choice, .00)
+    "h0_angrybirds",         # catapult (.29): a motor arm flings a ball to knock the target off its stand
+    "hard_cartpole_wheels",  # cartpole_thrust (.00): balance a pole on a wheeled cart
+    "hard_pinball",          # catcher_v3 (1.00): intercept a falling ball with actuated paddles
+    "h14_simple_thruster",   # trampoline (1.00): thrust a body to a goal
 )
 
 # What `kinetix --screen-substitutes` (experiments/gpu/kinetix_group.sh substitutes) trains experts for and
 # chooses from (acnet_jax.kinetix_stages.choose_substitutes: the best solved per level, ties to the earlier,
-# more alike one). Screened and dropped, solve .00-.01 (session 7): lever_puzzle, h4_cartpole,
-# h16_thruster_goal; hard_cartpole_thrust and h5_flappy_bird (.00, session 2).
+# more alike one). Best solve in the session-10 screen: car_swing_around .00, h0_angrybirds .29,
+# hard_cartpole_wheels .00, h15_swing_up .00, hard_pinball 1.00, h14_simple_thruster 1.00. Screened earlier and
+# dropped, solve .00-.01: lever_puzzle, h4_cartpole, h16_thruster_goal (session 7); hard_cartpole_thrust and
+# h5_flappy_bird (session 2).
 SUBSTITUTE_CANDIDATES = {
     "catapult": ("car_swing_around", "h0_angrybirds"),           # motor arms that fling
     "cartpole_thrust": ("hard_cartpole_wheels", "h15_swing_up"),  # balance a pole on a cart
