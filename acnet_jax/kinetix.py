@@ -21,7 +21,8 @@ level, so any run or group that needs that level reuses it), data.json (the imit
 regenerated from the experts and the seed whenever a policy stage must train), base24 / base /
 training_rtc / acnet .ckpt (stacked per level), sweep_cells.jsonl (finished (scheme, e, d) cells: the
 sweep resumes cell by cell), sweep_meta.json (complete or not), sweep.csv when the sweep is complete.
-Outputs (--out): experts.csv, sweep.csv, table.md, success_vs_delay.png, stages.json.
+Outputs (--out): experts.csv, sweep.csv, table.md, success_vs_delay.png, success_vs_horizon.png (the full
+grid's e > max(1, d) cells, once some are complete), stages.json.
 
 Budgets from throughput (`--preset probe` measures every rate below into stages.json; L = 12 levels):
   experts   T = L * ppo_seeds * ppo_steps / X_ppo                       (experts.env_steps_per_s)
@@ -207,7 +208,12 @@ def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, solve: dict | None, 
     (out / "table.md").write_text(table_md(kp, rows, pct, solve, missing))
     if not plot:
         return
-    head = kw.level_mean_rows(_complete(rows, missing), lambda d: max(1, d))
+    complete = _complete(rows, missing)
+    # the grid's e > max(1, d) cells, once every level has some: a stale figure is not left behind
+    if not plots.success_vs_horizon(kw.level_mean_rows(complete), out / "success_vs_horizon.png",
+                                    f"Kinetix ({len(kp.levels)} levels): success vs execution horizon, H={kp.horizon}"):
+        (out / "success_vs_horizon.png").unlink(missing_ok=True)
+    head = kw.level_mean_rows(complete, lambda d: max(1, d))
     if not head:  # no headline cell complete on every level: no curve to draw (and no stale one left)
         (out / "success_vs_delay.png").unlink(missing_ok=True)
         return

@@ -1,4 +1,5 @@
-"""Paper-style figures: success vs delay, and jerk traces with delayed intervals and chunk switches."""
+"""Paper-style figures: success vs delay (and vs execution horizon over the full grid), and jerk traces with
+delayed intervals and chunk switches."""
 from __future__ import annotations
 
 import matplotlib
@@ -33,6 +34,38 @@ def success_vs_delay(rows: list[dict], path, title: str, style: dict | None = No
     fig.savefig(path, dpi=130)
     plt.close(fig)
 
+
+
+def success_vs_horizon(rows: list[dict], path, title: str, style: dict | None = None) -> bool:
+    """The full (d, e) grid: one panel per d with more than one e, success vs e, one line per scheme.
+
+    rows: {"scheme", "d", "e", "success", "success_se"}. Returns False (and writes nothing) when no d has
+    two e's for an async scheme, i.e. the sweep ran the headline cells only."""
+    # sync's rows repeat its d = 0 cells over every d, so only the async schemes' e's decide what the grid holds
+    asy = [r for r in rows if r["scheme"] != "sync"]
+    ds = sorted(d for d in {r["d"] for r in asy} if len({r["e"] for r in asy if r["d"] == d}) > 1)
+    if not ds:
+        return False
+    fig, axes = plt.subplots(1, len(ds), figsize=(2.9 * len(ds) + 0.6, 3.4), sharey=True, squeeze=False)
+    for ax, d in zip(axes[0], ds):
+        for scheme in dict.fromkeys(r["scheme"] for r in rows):
+            rs = sorted((r for r in rows if r["scheme"] == scheme and r["d"] == d), key=lambda r: r["e"])
+            if not rs:
+                continue
+            c, ls = (style or STYLE).get(scheme, ("gray", "-"))
+            ax.errorbar([r["e"] for r in rs], [r["success"] for r in rs], yerr=[r["success_se"] for r in rs],
+                        color=c, ls=ls, marker="o", ms=3, capsize=2, label=LABEL.get(scheme, scheme))
+        ax.set_title(f"d = {d}", fontsize=9)
+        ax.xaxis.get_major_locator().set_params(integer=True)
+        ax.set_xlabel("execution horizon e")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("success rate")
+    axes[0][-1].legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return True
 
 def jerk_traces(traces: dict, e: int, d: int, path, title: str, steps: int = 50) -> None:
     """traces: scheme -> (jerk (T-2,), valid (T,)). Gray: delayed intervals; dashed: chunk switches."""

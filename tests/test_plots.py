@@ -1,0 +1,31 @@
+"""Figures (acnet_jax/plots.py): each writes a readable PNG, and the grid figure is drawn only for a grid."""
+import matplotlib.image as mpimg
+
+from acnet_jax import plots
+
+
+def _row(scheme, d, e, success):
+    return {"scheme": scheme, "d": d, "e": e, "success": success, "success_se": 0.01}
+
+
+def _headline(schemes=("naive", "acnet")):
+    # sync runs d = 0 at every e the headline uses (e = max(1, d)) and its rows repeat over d <= e
+    rows = [_row("sync", d, e, 0.9) for e in range(1, 5) for d in range(e + 1)]
+    return rows + [_row(s, d, max(1, d), 0.8 - 0.1 * d) for s in schemes for d in range(5)]
+
+
+def test_success_vs_horizon_needs_a_grid(tmp_path):
+    path = tmp_path / "h.png"
+    # headline only: each async scheme has one e per d (sync's repeats at e = 1..4 must not count as a grid)
+    assert plots.success_vs_horizon(_headline(), path, "t") is False and not path.exists()
+    grid = _headline() + [_row(s, d, e, 0.5) for s in ("naive", "acnet") for d in (0, 1) for e in range(2, 8 - d)]
+    assert plots.success_vs_horizon(grid, path, "t") is True
+    img = mpimg.imread(path)
+    # two panels (d = 0, 1) side by side: wider than tall, and not blank
+    assert img.shape[1] > 1.5 * img.shape[0] and img[..., :3].std() > 0.05
+
+
+def test_success_vs_delay_writes_png(tmp_path):
+    path = tmp_path / "s.png"
+    plots.success_vs_delay(_headline(), path, "t")
+    assert mpimg.imread(path).shape[2] in (3, 4)
