@@ -1,8 +1,59 @@
-"""Run order: the slowest file first, so under `pytest -n 2 --dist loadfile` the other worker takes the rest
-beside it (the Kinetix pipeline file alone is most of the suite's time on 2 cores)."""
-SLOW_FIRST = ("test_kinetix_pipeline.py", "test_e2e_testbed.py")
+"""Session setup for `make test` (pytest -n 2 --dist loadfile on 2 cores). None of it changes what a test
+computes or checks; it only cuts the suite's CPU time (measured on 2 cores: 15.0 -> ~10 min).
+
+- Run order: the slowest file first, so the other worker takes the rest beside it (the Kinetix pipeline file,
+  one module fixture running the whole `tiny` pipeline, is the longest file).
+- Threads: each xdist worker runs XLA's CPU executables on cores // workers threads (PJRT_NPROC: 1 on 2
+  cores), as the workers are the parallelism. Two workers' default thread pools (one thread per core each)
+  oversubscribe the cores; and small Kinetix programs run faster on one thread anyway (env-only stepping:
+  11.9 s on one thread against 13.6 s on two, at 1.2x the CPU time). XLA's compiles keep their own threads.
+- Compilation cache: one persistent XLA cache per run (a new temp dir, shared by the workers, removed at the
+  end), so a program compiled again by a later test (the same HLO from a new closure: e.g. the testbed e2e
+  file's ACNet-gap variants retrain with the fixture's programs) is loaded, not recompiled. A hit returns the
+  executable the first compile produced, so results are the same as with a fresh compile.
+- GC: tracing a Kinetix program allocates millions of short-lived objects; Python's default thresholds run a
+  collection every 700 allocations (tracing + lowering the env-only program: 8.1 s default, 5.8 s raised).
+Set PJRT_NPROC or JAX_COMPILATION_CACHE_DIR yourself to override the first two.
+"""
+import gc
+import os
+import shutil
+import tempfile
+
+from tests.kinetix_run import piped  # noqa: F401  (the Kinetix pipeline run, shared by the workers)
+
+SLOW_FIRST = ("test_kinetix_pipeline.py", "test_e2e_testbed.py", "test_model_acnet.py", "test_kinetix.py")
+LAST = ("test_kinetix_sweep_reruns.py",)  # waits for the pipeline run when on the other worker
+_CACHE_ENV = "ACNET_TEST_XLA_CACHE"  # the run's cache dir, made by the controller, inherited by the workers
+
+# Before JAX makes its CPU client (the first computation, after this file is imported).
+_workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+if _workers > 1:
+    os.environ.setdefault("PJRT_NPROC", str(max(1, len(os.sched_getaffinity(0)) // _workers)))
+gc.set_threshold(100_000, 50, 100)
+
+
+def pytest_configure(config):
+    if hasattr(config.option, "loadscopereorder"):  # xdist would send files in order of test count instead
+        config.option.loadscopereorder = False
+    if "JAX_COMPILATION_CACHE_DIR" in os.environ:
+        return
+    if not os.environ.get(_CACHE_ENV):
+        os.environ[_CACHE_ENV] = config._acnet_xla_cache = tempfile.mkdtemp(prefix="acnet-jax-xla-cache-")
+    if getattr(config.option, "dist", "no") != "no" and "PYTEST_XDIST_WORKER" not in os.environ:
+        return  # the xdist controller runs no test; its workers start after this and inherit the dir
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", os.environ[_CACHE_ENV])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)  # default 1 s
+
+
+def pytest_unconfigure(config):
+    if getattr(config, "_acnet_xla_cache", None):
+        shutil.rmtree(config._acnet_xla_cache, ignore_errors=True)
 
 
 def pytest_collection_modifyitems(items):
     rank = {name: i for i, name in enumerate(SLOW_FIRST)}
+    rank.update({name: len(SLOW_FIRST) + 1 + i for i, name in enumerate(LAST)})
     items.sort(key=lambda it: rank.get(it.path.name, len(SLOW_FIRST)))  # stable: file order kept otherwise

@@ -9,39 +9,17 @@ gears is the cheap honest PPO check: a uniform-ish random policy solves it somet
 24 tiny PPO updates reach ~0.5; grasp_easy (an RTC level) is not learnt at this budget and gets flagged.
 """
 import csv
-import dataclasses
 import json
 import shutil
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from acnet_jax import checkpoint, data, kinetix, sweep
+from acnet_jax import checkpoint, kinetix, sweep
 from acnet_jax import kinetix_stages as ks
 from acnet_jax import kinetix_sweep as kw
-from envs.kinetix import KinetixEnv, stack_levels
-
-LEVELS = ("gears", "grasp_easy")
-
-
-@pytest.fixture(scope="module")
-def piped(tmp_path_factory):
-    run_dir, out = tmp_path_factory.mktemp("run"), tmp_path_factory.mktemp("out")
-    kp = kinetix.get_preset("tiny")
-    assert kp.levels == LEVELS
-    logs = {}
-    for name, stages in (("experts", ["experts"]), ("data", ["data", "policies"]), ("sweep", ["sweep"])):
-        logs[name] = []
-        logs[name + "_did"] = kinetix.run(kp, run_dir, out, stages, log=logs[name].append,
-                                          command=f"python -m acnet_jax.kinetix --stage {','.join(stages)}")
-    mtimes = _mtimes(run_dir)
-    return {"kp": kp, "run": run_dir, "out": out, "logs": logs, "mtimes": mtimes}
-
-
-def _mtimes(run_dir):
-    return {str(p.relative_to(run_dir)): p.stat().st_mtime_ns for p in run_dir.rglob("*") if p.is_file()}
+from tests.kinetix_run import LEVELS, mtimes
 
 
 def _csv(path):
@@ -130,85 +108,14 @@ def test_table_layout(piped):
     assert "(~20)" in acnet
 
 
-def test_resume_skips_every_stage(piped, capsys):
-    run_dir, out = piped["run"], piped["out"]
+def test_resume_skips_every_stage(piped, capsys, tmp_path):
+    run_dir, out = piped["run"], tmp_path / "out"
+    shutil.copytree(piped["out"], out)  # the shared out dir stays as the run left it (others read it meanwhile)
     kinetix.main(["--preset", "tiny", "--run-dir", str(run_dir), "--out", str(out), "--stage", "all"])
     printed = capsys.readouterr().out
     assert json.loads(printed.strip().splitlines()[-1]) == {k: "resumed" for k in ks.STAGES}
     assert "[experts] update" not in printed and "compiling" not in printed and "epoch" not in printed
-    assert _mtimes(run_dir) == piped["mtimes"]
-
-
-def test_sweep_resumes_cell_by_cell(piped, tmp_path):
-    """Finished (scheme, e, d) cells come back from sweep_cells.jsonl; nothing is recompiled or rerun."""
-    run_dir = tmp_path / "run"
-    shutil.copytree(piped["run"], run_dir)
-    (run_dir / "sweep.csv").unlink()
-    (run_dir / "sweep_meta.json").unlink()
-    kp = kinetix.get_preset("tiny", ["env_bench_steps=0"])  # a knob that changes no result
-    logs = []
-    assert kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)["sweep"] == "evaluated"
-    n_cells = len(kw.work_items(kp))
-    assert n_cells == 7  # sync e=1; naive, rtc, acnet at (e, d) = (1, 0), (1, 1)
-    assert any(f"resuming: {n_cells} cells" in ln for ln in logs) and not any("compiling" in ln for ln in logs)
-    assert _csv(tmp_path / "out" / "sweep.csv") == _csv(piped["out"] / "sweep.csv")
-
-
-def test_sweep_cut_by_its_budget_writes_a_partial_table_then_resumes(piped, tmp_path):
-    """A sweep out of time leaves csv + table of its finished cells, marked incomplete; a later call completes."""
-    run_dir = tmp_path / "run"
-    shutil.copytree(piped["run"], run_dir)
-    (run_dir / "sweep.csv").unlink()
-    (run_dir / "sweep_meta.json").unlink()
-    cells = (run_dir / "sweep_cells.jsonl").read_text().splitlines()
-    (run_dir / "sweep_cells.jsonl").write_text("\n".join(cells[:3]) + "\n")
-    kp = kinetix.get_preset("tiny", ["sweep_budget_s=1e-9", "env_bench_steps=0"])  # spent before any new cell
-    logs = []
-    did = kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)
-    assert did["sweep"] == "partial (4 cells left)"
-    assert not (run_dir / "sweep.csv").exists()
-    assert json.loads((run_dir / "sweep_meta.json").read_text())["complete"] is False
-    table = (tmp_path / "out" / "table.md").read_text()
-    assert "**Incomplete sweep**: 4 cells not evaluated" in table
-    first3 = {(json.loads(c)["scheme"], json.loads(c)["e"], json.loads(c)["d"]) for c in cells[:3]}
-    assert {(r["scheme"], int(r["e"]), int(r["d"]) if r["scheme"] != "sync" else 0)
-            for r in _csv(tmp_path / "out" / "sweep.csv")} == first3
-    # the cells arrive (here: restored, as a later call would have written them): the sweep completes
-    (run_dir / "sweep_cells.jsonl").write_text("\n".join(cells) + "\n")
-    did = kinetix.run(kinetix.get_preset("tiny", ["env_bench_steps=0"]), run_dir, tmp_path / "out", ["sweep"],
-                      log=logs.append)
-    assert did["sweep"] == "evaluated" and (run_dir / "sweep.csv").exists()
-    assert "Incomplete" not in (tmp_path / "out" / "table.md").read_text()
-    assert _csv(tmp_path / "out" / "sweep.csv") == _csv(piped["out"] / "sweep.csv")
-
-
-def test_sweep_batched_over_d_equals_one_cell_per_call(piped, tmp_path):
-    """The default sweep runs each e = 1 job's d = 0 and 1 in one call vmapped over d; max_delay_batch=1 (one
-    unbatched call per cell) gives the same rows: a cell draws the same keys either way."""
-    assert any("7 cells of 2 levels (16 episodes, BID 16) in 3 calls of <= 5 delays; compiling 1 programs" in ln
-               for ln in piped["logs"]["sweep"])
-    assert any("naive e=1 d=0,1  success" in ln for ln in piped["logs"]["sweep"])
-    run_dir = tmp_path / "run"
-    shutil.copytree(piped["run"], run_dir)
-    for name in ("sweep.csv", "sweep_meta.json", "sweep_cells.jsonl"):
-        (run_dir / name).unlink()
-    kp = kinetix.get_preset("tiny", ["max_delay_batch=1", "env_bench_steps=0"])
-    logs = []
-    assert kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)["sweep"] == "evaluated"
-    assert any("in 6 calls of <= 1 delays; compiling 1 programs" in ln for ln in logs)
-    # the cells' unrounded rows (sweep.csv has 4 decimals)
-    one, batched = ({(c["scheme"], c["e"], c["d"]): c["rows"] for c in map(json.loads, p.read_text().splitlines())}
-                    for p in (run_dir / "sweep_cells.jsonl", piped["run"] / "sweep_cells.jsonl"))
-    assert list(one) == list(batched) and len(one) == 7
-    for c in one:
-        for a, b in zip(one[c], batched[c], strict=True):
-            exact = ("task", "scheme", "d", "e", "episodes", "success", "success_se")
-            assert [a[k] for k in exact] == [b[k] for k in exact], (c, a, b)
-            # the vmapped program rounds differently: measured up to 5e-6 relative
-            for k in ("jerk", "handoff_jump", "mean_length"):
-                assert a[k] == pytest.approx(b[k], rel=5e-5), (c, k, a, b)
-    timing = json.loads((run_dir / "sweep_meta.json").read_text())["timing"]
-    assert (timing["calls"], timing["programs"]) == (6, 1)
+    assert mtimes(run_dir) == piped["mtimes"]
 
 
 def _group_out(piped, tmp_path, level):
@@ -233,7 +140,9 @@ def test_level_group_runs_on_its_levels_and_merges(piped, tmp_path):
     run_dir = tmp_path / "run"
     (run_dir / "experts").mkdir(parents=True)
     shutil.copy(piped["run"] / "experts" / "grasp_easy.npz", run_dir / "experts")  # gears' is not needed
-    kp = kinetix.get_preset("tiny", ["subset=grasp_easy"])
+    # env_bench_steps=0: no env-only throughput program (~30 s of compile on 2 cores); it changes no result and
+    # the fixture's run covers it (test_stages_json_rates)
+    kp = kinetix.get_preset("tiny", ["subset=grasp_easy", "env_bench_steps=0"])
     assert ks.group_dir(kp) == "group_1" and ks.group_preset(kp).levels == ("grasp_easy",)
     logs = []
     did = kinetix.run(kp, run_dir, tmp_path / "out_g", ["data", "policies", "sweep"], log=logs.append)
@@ -316,51 +225,6 @@ def test_merge_checks_its_groups(piped, tmp_path):
         kinetix.get_preset("tiny", ["subset=chain_lander"])
 
 
-def test_work_items_run_the_headline_first_and_bid_last():
-    kp = kinetix.get_preset("tiny", ["schemes=bid,naive,sync,acnet", "delays=0,1,2", "grid=full"])
-    items = kw.work_items(kp)
-    head = [c for c in items if (c[1] in (1, 2) if c[0] == "sync" else c[1] == max(1, c[2]))]
-    assert items[: len(head)] == head                        # e = max(1, d) first, for every scheme
-    # naive before sync (sync is naive at d = 0: at e = 1 it reuses naive's d = 0 trace), BID last
-    assert [c[0] for c in head] == ["naive"] * 3 + ["sync"] * 2 + ["acnet"] * 3 + ["bid"] * 3
-    assert len(items) == len(set(items)) == 8 + 3 * 20  # sync: one per e (1..8); others: 8 + 7 + 5 (e, d) cells
-    assert ("sync", 5, 0) in items and ("naive", 6, 2) in items and ("naive", 7, 2) not in items
-
-
-def test_jobs_batch_consecutive_cells_of_one_scheme_and_e():
-    kp = kinetix.get_preset("tiny", ["schemes=acnet,sync,naive", "delays=0,1,2,3", "grid=full", "max_delay_batch=3"])
-    items = kw.work_items(kp)
-    js = kw.jobs(kp, items)
-    assert [(s, e, d) for s, e, ds in js for d in ds] == items       # every cell once, in run order
-    assert all(1 <= len(ds) <= 3 for _, _, ds in js)
-    assert js[:4] == [("naive", 1, (0, 1)), ("naive", 2, (2,)), ("naive", 3, (3,)), ("sync", 1, (0,))]
-    # the grid phase's pieces of (naive, 2) and (naive, 3) are jobs of their own, after every headline cell
-    assert js.index(("naive", 2, (0, 1))) > js.index(("acnet", 3, (3,))) and ("naive", 3, (0, 1, 2)) in js
-    # e = 4 has d = 0..3: split at max_delay_batch
-    assert [ds for s, e, ds in js if (s, e) == ("acnet", 4)] == [(0, 1, 2), (3,)]
-    # neighbours of one (scheme, e) only where a piece was full
-    assert all(len(a[2]) == 3 for a, b in zip(js, js[1:]) if a[:2] == b[:2])
-    assert kw.jobs(dataclasses.replace(kp, max_delay_batch=1), items) == [(s, e, (d,)) for s, e, d in items]
-    calls = kw.plan_calls(kp, items)
-    by = {(c.scheme, c.e, c.ds): c.run for c in calls}
-    assert by[("sync", 1, (0,))] == ()                               # naive's d = 0 at e = 1 is reused
-    assert by[("sync", 2, (0,))] == (0,) and by[("naive", 2, (0, 1))] == (1,)  # ... and sync's at e = 2
-    assert all(by[("sync", e, (0,))] == () for e in range(5, 9))
-
-
-def test_full_grid_calls_and_programs():
-    """The full preset's grid: 69 calls of 24 programs (e, episodes, k), against 144 one-cell calls of 16."""
-    plan = {}
-    for k in (1, 5):
-        kp = kinetix.get_preset("full", [f"max_delay_batch={k}"])
-        calls = [c for c in kw.plan_calls(kp, kw.work_items(kp)) if c.run]
-        plan[k] = len(calls), len({c.program for c in calls})
-        traces = [("naive" if c.scheme == "sync" else c.scheme, c.e, d) for c in calls for d in c.run]
-        assert len(traces) == len(set(traces)) == len({("naive" if s == "sync" else s, e, d)  # each one once
-                                                      for s, e, d in kw.work_items(kp)})
-    assert plan == {1: (144, 16), 5: (69, 24)}
-
-
 def test_screen_substitutes_then_the_chosen_group(piped, tmp_path, monkeypatch, capsys):
     """--screen-substitutes: experts for every candidate (here the fixture's two, already trained: reused),
     the best-solved chosen per slot, then --stage on the chosen as a level group of shipped + chosen levels."""
@@ -388,119 +252,3 @@ def test_stale_artifact_is_an_error(piped, tmp_path):
     kp = kinetix.get_preset("tiny", ["ppo_steps=2048"])
     with pytest.raises(checkpoint.CheckpointError, match="ppo_steps"):
         kinetix.run(kp, piped["run"], tmp_path, ["experts"], log=lambda *_: None)
-
-
-# ------------------------------------------------------------------------------------ cheap unit tests
-
-def test_chunk_targets_match_from_episodes():
-    """Auto-reset rows cut at episode ends as data.from_episodes cuts separate episodes."""
-    T, H = 7, 3
-    act = jnp.arange(T, dtype=jnp.float32)[:, None, None] + jnp.array([0.0, 100.0])[None, :, None]  # (T, E=2, 1)
-    done = jnp.zeros((T, 2), bool).at[2, 0].set(True).at[5, 0].set(True)  # env 0: episodes 0-2, 3-5, 6-
-    chunks, mask = ks._chunk_targets(act, done, H)
-    assert chunks.shape == (T, 2, H, 1) and mask.shape == (T, 2, H)
-    c, m = np.asarray(chunks[:, 0, :, 0]), np.asarray(mask[:, 0])
-    np.testing.assert_array_equal(c[1], [1, 2, 2])      # crosses the end at step 2: padded with the last action
-    np.testing.assert_array_equal(m[1], [1, 1, 0])
-    np.testing.assert_array_equal(c[2], [2, 2, 2])
-    np.testing.assert_array_equal(c[3], [3, 4, 5])      # the next episode starts clean
-    np.testing.assert_array_equal(c[6], [6, 6, 6])      # window end: masked, padded
-    np.testing.assert_array_equal(m[6], [1, 0, 0])
-    # the first episode of env 0 equals data.from_episodes on that episode alone
-    st = data.NormStats(jnp.zeros(1), jnp.ones(1), jnp.zeros(1), jnp.ones(1))
-    ds, _ = data.from_episodes(np.zeros((1, 3, 1)), np.asarray(act[:3, 0])[None], np.ones((1, 3), bool), H, stats=st)
-    np.testing.assert_allclose(np.asarray(data.unnormalize_act(st, ds.chunks))[..., 0], c[:3], atol=1e-6)
-    np.testing.assert_array_equal(np.asarray(ds.mask), m[:3])
-    np.testing.assert_array_equal(np.asarray(mask[:, 1]).sum(1), [3, 3, 3, 3, 3, 2, 1])  # env 1: no end
-
-
-def test_expert_keys_are_per_level():
-    """A level's PPO seeds draw the same keys whatever levels train beside it (groups train their own)."""
-    key = jax.random.key(3)
-    two = ks.expert_keys(key, kinetix.get_preset("tiny", ["ppo_seeds=2", "keep_experts=1"]))
-    one = ks.expert_keys(key, kinetix.get_preset("tiny", ["ppo_seeds=2", "keep_experts=1", "levels=grasp_easy"]))
-    data = lambda k: np.asarray(jax.random.key_data(k))  # noqa: E731
-    assert two.shape == (4,) and one.shape == (2,)
-    np.testing.assert_array_equal(data(two[2:]), data(one))  # run r: level r // S, seed r % S
-    assert not np.array_equal(data(two[:2]), data(one)) and not np.array_equal(data(two[0]), data(two[1]))
-
-
-def test_experts_one_file_per_level(tmp_path):
-    """save_experts writes a file per level; load_experts stacks any of them in the asked order and names
-    what is missing or stale."""
-    kp = kinetix.get_preset("tiny")  # levels gears, grasp_easy; keep_experts 1
-    actor = {"w": jnp.arange(2 * 1 * 3, dtype=jnp.bfloat16).reshape(2, 1, 3)}
-    report = {"solve": [[0.5], [0.25]], "random_solve": [0.1, 0.0], "kept": [[0], [0]], "mixture_solve": [0.5, 0.25],
-              "final_train_success": [[0.4], [0.2]], "compile_s": 1.0, "train_s": 2.0, "eval_s": 0.5,
-              "env_steps": 10, "env_steps_per_s": 5.0, "eval_env_steps": 4}
-    paths = ks.save_experts(tmp_path, kp, {"actor": actor, "n_kept": np.array([1, 1], np.int32)}, report)
-    assert [p.name for p in paths] == ["gears.npz", "grasp_easy.npz"]
-    rev = dataclasses.replace(kp, levels=("grasp_easy", "gears"))
-    ex, rep = ks.load_experts(tmp_path, rev)
-    np.testing.assert_array_equal(np.asarray(ex["actor"]["w"], np.float32), np.asarray(actor["w"][::-1], np.float32))
-    assert ex["actor"]["w"].dtype == jnp.bfloat16 and rep["solve"] == [[0.25], [0.5]]
-    assert rep["levels"] == list(rev.levels)
-    with pytest.raises(FileNotFoundError, match="no expert for car_launch"):
-        ks.load_experts(tmp_path, kinetix.get_preset("tiny", ["levels=gears,car_launch"]))
-    with pytest.raises(checkpoint.CheckpointError, match="ppo_steps"):
-        ks.load_experts(tmp_path, kinetix.get_preset("tiny", ["ppo_steps=2048"]))
-    assert ks.expert_path(tmp_path, "/x/my_level.json").name.startswith("my_level-")
-
-
-def test_choose_substitutes():
-    """The best-solved candidate per missing RTC level; a tie goes to the more alike (earlier) one."""
-    from envs.kinetix import SUBSTITUTE_CANDIDATES
-    best = {lv: 0.0 for c in SUBSTITUTE_CANDIDATES.values() for lv in c}
-    best.update(car_swing_around=0.3, h0_angrybirds=0.3, hard_cartpole_wheels=0.7, h15_swing_up=0.95)
-    chosen = ks.choose_substitutes(best)
-    assert chosen == {"catapult": "car_swing_around", "cartpole_thrust": "h15_swing_up",
-                      "catcher_v3": "hard_pinball", "trampoline": "h14_simple_thruster"}
-    best["h0_angrybirds"] = 0.31
-    assert ks.choose_substitutes(best)["catapult"] == "h0_angrybirds"
-    del best["hard_pinball"]
-    with pytest.raises(ValueError, match="hard_pinball"):
-        ks.choose_substitutes(best)
-
-
-def test_with_level_under_vmap():
-    envs = [KinetixEnv(lv, max_steps=64) for lv in LEVELS]
-    stacked = stack_levels(envs)
-    obs = jax.jit(jax.vmap(lambda lv: envs[0].with_level(lv).reset(jax.random.key(0)).obs))(stacked)
-    for i, e in enumerate(envs):
-        np.testing.assert_allclose(obs[i], e.reset(jax.random.key(0)).obs, rtol=1e-6, atol=1e-6)
-    assert not np.allclose(obs[0], obs[1])
-    with pytest.raises(ValueError, match="max_steps"):
-        stack_levels([envs[0], KinetixEnv("gears", max_steps=32)])
-
-
-def test_preset_and_cli_parsing():
-    kp = kinetix.get_preset("full")
-    assert len(kp.levels) == 12 and kp.horizon == 8 and kp.flow_steps == 5 and kp.sweep_budget_s > 0
-    ref = kinetix.get_preset("reference")
-    assert ref.eval_envs == ref.bid_eval_envs == 2048 and ref.ppo_seeds == 8 and ref.sweep_budget_s == 0
-    kp2 = kinetix.get_preset("tiny", ["ppo_steps=4096", "delays=0,2", "schemes=naive,acnet", "lr=0.001"])
-    assert kp2.ppo_steps == 4096 and kp2.delays == (0, 2) and kp2.schemes == ("naive", "acnet") and kp2.lr == 1e-3
-    assert kinetix.parse_stages("all") == list(ks.STAGES)
-    assert kinetix.parse_stages("sweep,data") == ["data", "sweep"]
-    with pytest.raises(ValueError, match="nope"):
-        kinetix.parse_stages("data,nope")
-    with pytest.raises(ValueError, match="bogus"):
-        kinetix.get_preset("tiny", ["bogus=1"])
-    with pytest.raises(ValueError, match="keep_experts"):
-        kinetix.get_preset("tiny", ["keep_experts=3"])
-    with pytest.raises(ValueError, match="d > e|d \\+ e"):
-        kinetix.get_preset("tiny", ["delays=0,5"])
-    with pytest.raises(ValueError, match="schemes"):
-        kinetix.get_preset("tiny", ["schemes=naive,magic"])
-    # stage configs nest: a later stage depends on every earlier knob; throughput knobs on none
-    assert set(kp.stage_config("experts")) < set(kp.stage_config("data")) < set(kp.stage_config("sweep"))
-    assert "env_bench_steps" not in kp.stage_config("sweep")
-
-
-def test_sweep_grid():
-    full = kw.sweep_grid(kinetix.get_preset("full"))
-    cells = {(d, e) for e, ds in full.items() for d in ds}
-    assert cells == {(d, e) for d in range(5) for e in range(max(1, d), 8 - d + 1)} and len(cells) == 24
-    head = kw.sweep_grid(kinetix.get_preset("full", ["grid=headline"]))
-    assert head == {1: [0, 1], 2: [2], 3: [3], 4: [4]}
-    assert kw.branches(kinetix.get_preset("full")) == ["naive", "rtc", "bid", "training_rtc", "acnet", "acnet_rtc"]

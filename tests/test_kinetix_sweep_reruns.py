@@ -1,0 +1,94 @@
+"""The Kinetix sweep stage rerun on a copy of the `tiny` pipeline run (the `piped` fixture, tests/kinetix_run.py,
+which tests/test_kinetix_pipeline.py checks): resumed cell by cell, cut by its time budget, and batched over d
+against one cell per call.
+
+A file of its own so that under `pytest -n 2 --dist loadfile` it can run on the other worker: the batching
+test compiles and runs its own sweep program (~1 min on 2 cores), which would otherwise follow the pipeline
+file's other tests on the same worker. Collected last (tests/conftest.py): that worker gets here after its
+other files, by when the pipeline run is done (else it waits for it).
+"""
+import csv
+import json
+import shutil
+
+import pytest
+
+from acnet_jax import kinetix
+from acnet_jax import kinetix_sweep as kw
+
+
+def _csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_sweep_resumes_cell_by_cell(piped, tmp_path):
+    """Finished (scheme, e, d) cells come back from sweep_cells.jsonl; nothing is recompiled or rerun."""
+    run_dir = tmp_path / "run"
+    shutil.copytree(piped["run"], run_dir)
+    (run_dir / "sweep.csv").unlink()
+    (run_dir / "sweep_meta.json").unlink()
+    kp = kinetix.get_preset("tiny", ["env_bench_steps=0"])  # a knob that changes no result
+    logs = []
+    assert kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)["sweep"] == "evaluated"
+    n_cells = len(kw.work_items(kp))
+    assert n_cells == 7  # sync e=1; naive, rtc, acnet at (e, d) = (1, 0), (1, 1)
+    assert any(f"resuming: {n_cells} cells" in ln for ln in logs) and not any("compiling" in ln for ln in logs)
+    assert _csv(tmp_path / "out" / "sweep.csv") == _csv(piped["out"] / "sweep.csv")
+
+
+def test_sweep_cut_by_its_budget_writes_a_partial_table_then_resumes(piped, tmp_path):
+    """A sweep out of time leaves csv + table of its finished cells, marked incomplete; a later call completes."""
+    run_dir = tmp_path / "run"
+    shutil.copytree(piped["run"], run_dir)
+    (run_dir / "sweep.csv").unlink()
+    (run_dir / "sweep_meta.json").unlink()
+    cells = (run_dir / "sweep_cells.jsonl").read_text().splitlines()
+    (run_dir / "sweep_cells.jsonl").write_text("\n".join(cells[:3]) + "\n")
+    kp = kinetix.get_preset("tiny", ["sweep_budget_s=1e-9", "env_bench_steps=0"])  # spent before any new cell
+    logs = []
+    did = kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)
+    assert did["sweep"] == "partial (4 cells left)"
+    assert not (run_dir / "sweep.csv").exists()
+    assert json.loads((run_dir / "sweep_meta.json").read_text())["complete"] is False
+    table = (tmp_path / "out" / "table.md").read_text()
+    assert "**Incomplete sweep**: 4 cells not evaluated" in table
+    first3 = {(json.loads(c)["scheme"], json.loads(c)["e"], json.loads(c)["d"]) for c in cells[:3]}
+    assert {(r["scheme"], int(r["e"]), int(r["d"]) if r["scheme"] != "sync" else 0)
+            for r in _csv(tmp_path / "out" / "sweep.csv")} == first3
+    # the cells arrive (here: restored, as a later call would have written them): the sweep completes
+    (run_dir / "sweep_cells.jsonl").write_text("\n".join(cells) + "\n")
+    did = kinetix.run(kinetix.get_preset("tiny", ["env_bench_steps=0"]), run_dir, tmp_path / "out", ["sweep"],
+                      log=logs.append)
+    assert did["sweep"] == "evaluated" and (run_dir / "sweep.csv").exists()
+    assert "Incomplete" not in (tmp_path / "out" / "table.md").read_text()
+    assert _csv(tmp_path / "out" / "sweep.csv") == _csv(piped["out"] / "sweep.csv")
+
+
+def test_sweep_batched_over_d_equals_one_cell_per_call(piped, tmp_path):
+    """The default sweep runs each e = 1 job's d = 0 and 1 in one call vmapped over d; max_delay_batch=1 (one
+    unbatched call per cell) gives the same rows: a cell draws the same keys either way."""
+    assert any("7 cells of 2 levels (16 episodes, BID 16) in 3 calls of <= 5 delays; compiling 1 programs" in ln
+               for ln in piped["logs"]["sweep"])
+    assert any("naive e=1 d=0,1  success" in ln for ln in piped["logs"]["sweep"])
+    run_dir = tmp_path / "run"
+    shutil.copytree(piped["run"], run_dir)
+    for name in ("sweep.csv", "sweep_meta.json", "sweep_cells.jsonl"):
+        (run_dir / name).unlink()
+    kp = kinetix.get_preset("tiny", ["max_delay_batch=1", "env_bench_steps=0"])
+    logs = []
+    assert kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)["sweep"] == "evaluated"
+    assert any("in 6 calls of <= 1 delays; compiling 1 programs" in ln for ln in logs)
+    # the cells' unrounded rows (sweep.csv has 4 decimals)
+    one, batched = ({(c["scheme"], c["e"], c["d"]): c["rows"] for c in map(json.loads, p.read_text().splitlines())}
+                    for p in (run_dir / "sweep_cells.jsonl", piped["run"] / "sweep_cells.jsonl"))
+    assert list(one) == list(batched) and len(one) == 7
+    for c in one:
+        for a, b in zip(one[c], batched[c], strict=True):
+            exact = ("task", "scheme", "d", "e", "episodes", "success", "success_se")
+            assert [a[k] for k in exact] == [b[k] for k in exact], (c, a, b)
+            # the vmapped program rounds differently: measured up to 5e-6 relative
+            for k in ("jerk", "handoff_jump", "mean_length"):
+                assert a[k] == pytest.approx(b[k], rel=5e-5), (c, k, a, b)
+    timing = json.loads((run_dir / "sweep_meta.json").read_text())["timing"]
+    assert (timing["calls"], timing["programs"]) == (6, 1)
