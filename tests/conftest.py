@@ -1,19 +1,21 @@
 """Session setup for `make test` (pytest -n 2 --dist loadfile on 2 cores). None of it changes what a test
-computes or checks; it only cuts the suite's CPU time (measured on 2 cores: 15.0 -> ~10 min).
+checks; it cuts the suite's CPU time and keeps both workers busy (measured on 2 cores: 15.0 -> 9.0 min).
 
-- Run order: the slowest file first, so the other worker takes the rest beside it (the Kinetix pipeline file,
-  one module fixture running the whole `tiny` pipeline, is the longest file).
+- Run order: the slowest files first, in this order (xdist's default, files by test count, is turned off).
+  The Kinetix pipeline file (the shared `piped` run of tests/kinetix_run.py, then the level-group test) is
+  the longest and goes to one worker; the other takes the rest and, last, tests/test_kinetix_sweep_reruns.py,
+  which reuses the same run (made once per test run, on whichever worker asks first).
 - Threads: each xdist worker runs XLA's CPU executables on cores // workers threads (PJRT_NPROC: 1 on 2
-  cores), as the workers are the parallelism. Two workers' default thread pools (one thread per core each)
-  oversubscribe the cores; and small Kinetix programs run faster on one thread anyway (env-only stepping:
-  11.9 s on one thread against 13.6 s on two, at 1.2x the CPU time). XLA's compiles keep their own threads.
+  cores): the workers are the parallelism. Two workers' default pools (a thread per core each) oversubscribe
+  the cores, and small Kinetix programs run faster on one thread anyway (env-only stepping: 11.9 s on one
+  thread, 13.6 s and 1.3x the CPU time on two). XLA's compiles keep their own threads.
 - Compilation cache: one persistent XLA cache per run (a new temp dir, shared by the workers, removed at the
   end), so a program compiled again by a later test (the same HLO from a new closure: e.g. the testbed e2e
-  file's ACNet-gap variants retrain with the fixture's programs) is loaded, not recompiled. A hit returns the
-  executable the first compile produced, so results are the same as with a fresh compile.
-- GC: tracing a Kinetix program allocates millions of short-lived objects; Python's default thresholds run a
-  collection every 700 allocations (tracing + lowering the env-only program: 8.1 s default, 5.8 s raised).
-Set PJRT_NPROC or JAX_COMPILATION_CACHE_DIR yourself to override the first two.
+  file's ACNet-gap variants retrain with its fixture's programs) is loaded, not recompiled. A hit is the
+  executable the first compile produced: the same results as a fresh compile.
+- GC: tracing a Kinetix program allocates millions of short-lived objects, and Python's default thresholds
+  collect every 700 net allocations (tracing + lowering the env-only program: 8.1 s default, 5.8 s raised).
+Set PJRT_NPROC or JAX_COMPILATION_CACHE_DIR yourself to override the second and third.
 """
 import gc
 import os

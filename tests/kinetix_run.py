@@ -1,10 +1,10 @@
 """The `piped` fixture (registered in tests/conftest.py): the Kinetix `tiny` pipeline run once per test run.
 
 It runs every stage once, stage by stage as on the GPU (experts; data + policies; sweep), into a directory
-shared by the run's xdist workers: the first worker to ask runs the pipeline (~7 min on 2 cores beside the
+shared by the run's xdist workers: the first worker to ask runs the pipeline (~6 min on 2 cores beside the
 other worker) while holding a file lock; a worker that asks later waits for it, then reads the same
 artifacts. So the files using it (tests/test_kinetix_pipeline.py, tests/test_kinetix_sweep_reruns.py) may
-run on either worker; the pipeline runs once. Tests copy the run dir before writing to it.
+run on either worker; the pipeline runs once. No test writes into it: a test that reruns a stage copies it.
 """
 import fcntl
 import json

@@ -1,9 +1,12 @@
 """The Kinetix benchmark pipeline (acnet_jax.kinetix) on CPU: the `tiny` preset on two real levels.
 
-One module fixture runs every stage once, stage by stage as on the GPU (experts; data + policies; sweep),
-then the whole CLI again, which must resume everything. Kinetix compiles slowly on 2 cores (~20-35 s per
-program with the physics in it; the pipeline has six), so the run takes 5-6 minutes; the other tests
-reuse its artifacts (the level-group test and the sweep-batching test compile their own sweep programs).
+The `piped` fixture (tests/kinetix_run.py) runs every stage once, stage by stage as on the GPU (experts;
+data + policies; sweep); here the whole CLI runs again and must resume everything. Kinetix compiles slowly
+on 2 cores (~20-35 s per program with the physics in it; the pipeline has six), so the run takes ~6 minutes
+(beside the other xdist worker); the other tests reuse its artifacts (the level-group test compiles its own
+programs: ~2.5 min). The sweep reruns on a copy of the run (resume, time budget, batching over d) are in
+tests/test_kinetix_sweep_reruns.py and the pieces that need no run in tests/test_kinetix_stages.py, so that
+the other worker takes them.
 
 gears is the cheap honest PPO check: a uniform-ish random policy solves it sometimes (~0.13 measured), and
 24 tiny PPO updates reach ~0.5; grasp_easy (an RTC level) is not learnt at this budget and gets flagged.
