@@ -35,7 +35,6 @@ def success_vs_delay(rows: list[dict], path, title: str, style: dict | None = No
     plt.close(fig)
 
 
-
 def success_vs_horizon(rows: list[dict], path, title: str, style: dict | None = None) -> bool:
     """The full (d, e) grid: one panel per d with more than one e, success vs e, one line per scheme.
 
@@ -66,6 +65,7 @@ def success_vs_horizon(rows: list[dict], path, title: str, style: dict | None = 
     fig.savefig(path, dpi=130)
     plt.close(fig)
     return True
+
 
 def jerk_traces(traces: dict, e: int, d: int, path, title: str, steps: int = 50) -> None:
     """traces: scheme -> (jerk (T-2,), valid (T,)). Gray: delayed intervals; dashed: chunk switches."""

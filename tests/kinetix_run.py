@@ -6,6 +6,7 @@ other worker) while holding a file lock; a worker that asks later waits for it, 
 artifacts. So the files using it (tests/test_kinetix_pipeline.py, tests/test_kinetix_sweep_reruns.py) may
 run on either worker; the pipeline runs once. No test writes into it: a test that reruns a stage copies it.
 """
+import csv
 import fcntl
 import json
 import os
@@ -14,6 +15,11 @@ import traceback
 import pytest
 
 LEVELS = ("gears", "grasp_easy")
+
+
+def read_csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
 
 
 def mtimes(run_dir):

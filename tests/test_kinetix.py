@@ -56,7 +56,6 @@ def test_levels_shipped():
     assert len(set(cands)) == len(cands) and set(cands) <= set(names) and not set(cands) & set(SHIPPED_LEVELS)
 
 
-
 def test_substitutes_are_the_committed_screens_choice():
     # the constant must name what the GPU screen chose, in SUBSTITUTE_CANDIDATES' order
     path = pathlib.Path(__file__).parents[1] / "experiments/results/kinetix/groups/kinetix_g2/screen/substitutes.json"
@@ -64,6 +63,7 @@ def test_substitutes_are_the_committed_screens_choice():
     assert tuple(screen["chosen"][rtc] for rtc in SUBSTITUTE_CANDIDATES) == SUBSTITUTE_LEVELS
     assert all(lv in SUBSTITUTE_CANDIDATES[rtc] for rtc, lv in screen["chosen"].items())
     assert tuple(screen["levels"][8:]) == SUBSTITUTE_LEVELS
+
 
 def test_shapes_and_fields(env):
     ts = env.reset(jax.random.key(0))

@@ -22,12 +22,7 @@ import pytest
 from acnet_jax import checkpoint, kinetix, sweep
 from acnet_jax import kinetix_stages as ks
 from acnet_jax import kinetix_sweep as kw
-from tests.kinetix_run import LEVELS, mtimes
-
-
-def _csv(path):
-    with open(path) as f:
-        return list(csv.DictReader(f))
+from tests.kinetix_run import LEVELS, mtimes, read_csv
 
 
 def test_stages_write_artifacts(piped):
@@ -68,7 +63,7 @@ def test_stages_json_rates(piped):
 
 
 def test_expert_beats_random_and_flags(piped):
-    rows = {r["level"]: r for r in _csv(piped["out"] / "experts.csv")}
+    rows = {r["level"]: r for r in read_csv(piped["out"] / "experts.csv")}
     assert list(rows) == list(LEVELS)
     g = rows["gears"]
     # measured: untrained policy ~0.13, the tiny expert ~0.5 (96 episodes each: SE <= 0.05)
@@ -81,7 +76,7 @@ def test_expert_beats_random_and_flags(piped):
 
 def test_sweep_csv_schema(piped):
     kp = piped["kp"]
-    rows = _csv(piped["out"] / "sweep.csv")
+    rows = read_csv(piped["out"] / "sweep.csv")
     assert list(rows[0]) == sweep.COLUMNS
     # one row per level x scheme x d at the headline e = max(1, d)
     keys = {(r["task"], r["scheme"], int(r["d"]), int(r["e"])) for r in rows}
@@ -103,7 +98,7 @@ def test_table_layout(piped):
     naive = [ln for ln in table.splitlines() if ln.startswith("| Naive Async")][0]
     assert "(0.89)" in naive and "(0.74)" in naive and "(0.61)" in naive  # the paper's numbers beside ours
     # smoothness columns: the level mean over d > 0 (here d = 1, e = 1) of the csv's jerk and handoff
-    rows = [r for r in _csv(piped["out"] / "sweep.csv") if r["scheme"] == "naive" and r["d"] == "1"]
+    rows = [r for r in read_csv(piped["out"] / "sweep.csv") if r["scheme"] == "naive" and r["d"] == "1"]
     cols = naive.split("|")
     assert float(cols[5]) == pytest.approx(np.mean([float(r["jerk"]) for r in rows]), abs=1e-3)
     assert float(cols[6]) == pytest.approx(np.mean([float(r["handoff_jump"]) for r in rows]), abs=1e-3)
@@ -125,7 +120,7 @@ def _group_out(piped, tmp_path, level):
     """A level group's --out dir cut from the full run's outputs (the rows it would hold for `level`)."""
     g = tmp_path / f"out_{level}"
     g.mkdir()
-    rows = [r for r in _csv(piped["out"] / "sweep.csv") if r["task"] == level]
+    rows = [r for r in read_csv(piped["out"] / "sweep.csv") if r["task"] == level]
     with open(g / "sweep.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -159,8 +154,8 @@ def test_level_group_runs_on_its_levels_and_merges(piped, tmp_path):
     demo = json.loads((g / "data.json").read_text())["report"]["demo_success"]
     full_demo = json.loads((piped["run"] / "data.json").read_text())["report"]["demo_success"]
     assert len(demo) == 1 and abs(demo[0] - full_demo[1]) < 0.2
-    rows = _csv(tmp_path / "out_g" / "sweep.csv")
-    assert {r["task"] for r in rows} == {"grasp_easy"} and len(rows) == len(_csv(piped["out"] / "sweep.csv")) // 2
+    rows = read_csv(tmp_path / "out_g" / "sweep.csv")
+    assert {r["task"] for r in rows} == {"grasp_easy"} and len(rows) == len(read_csv(piped["out"] / "sweep.csv")) // 2
     # random streams are keyed by level (ks.level_keys): the group reproduces the full run's grasp_easy policies
     # up to float rounding (1 vmapped level against 2 compiles differently and training amplifies it; measured:
     # relative L2 distance 5e-4..2.5e-3 per stage, against ~1.0 between the two levels' policies) ...
@@ -172,7 +167,7 @@ def test_level_group_runs_on_its_levels_and_merges(piped, tmp_path):
         assert (dist / norm) ** 0.5 < 1e-2, stage
     # ... and its rows, where the rounding flips the odd episode (measured: success within one episode, one
     # mean length off by 4.5%)
-    full_rows = [r for r in _csv(piped["out"] / "sweep.csv") if r["task"] == "grasp_easy"]
+    full_rows = [r for r in read_csv(piped["out"] / "sweep.csv") if r["task"] == "grasp_easy"]
     cell = lambda r: (r["scheme"], r["d"], r["e"], r["episodes"])  # noqa: E731
     assert [cell(r) for r in rows] == [cell(r) for r in full_rows]
     for r, f in zip(rows, full_rows):
@@ -183,11 +178,11 @@ def test_level_group_runs_on_its_levels_and_merges(piped, tmp_path):
 
     merged = tmp_path / "merged"
     full = kinetix.get_preset("tiny")
-    assert [r["level"] for r in _csv(tmp_path / "out_g" / "experts.csv")] == ["grasp_easy"]
+    assert [r["level"] for r in read_csv(tmp_path / "out_g" / "experts.csv")] == ["grasp_easy"]
     assert kinetix.merge(full, [_group_out(piped, tmp_path, "gears"), tmp_path / "out_g"], merged) == []
-    assert _csv(merged / "experts.csv") == _csv(piped["out"] / "experts.csv")  # each group's own level's row
-    m = _csv(merged / "sweep.csv")
-    assert [r for r in m if r["task"] == "gears"] == [r for r in _csv(piped["out"] / "sweep.csv")
+    assert read_csv(merged / "experts.csv") == read_csv(piped["out"] / "experts.csv")  # each group's own level's row
+    m = read_csv(merged / "sweep.csv")
+    assert [r for r in m if r["task"] == "gears"] == [r for r in read_csv(piped["out"] / "sweep.csv")
                                                      if r["task"] == "gears"]
     assert [r for r in m if r["task"] == "grasp_easy"] == rows
     table = (merged / "table.md").read_text()
@@ -209,13 +204,13 @@ def test_merge_checks_its_groups(piped, tmp_path):
     kinetix.main(["--preset", "tiny", "--run-dir", str(piped["run"]), "--out", str(tmp_path / "m0"),
                   "--merge", str(grasp), "--set", "subset=grasp_easy"])
     table = (tmp_path / "m0" / "table.md").read_text()
-    solve = float(_csv(piped["out"] / "experts.csv")[1]["best_solve"])
+    solve = float(read_csv(piped["out"] / "experts.csv")[1]["best_solve"])
     assert "mean of 1 levels" in table and "Incomplete" not in table and f"| grasp_easy | {solve:.2f} |" in table
     # ... also from groups holding more of the preset's levels: gears' rows are left out of that table
     kinetix.main(["--preset", "tiny", "--run-dir", str(piped["run"]), "--out", str(tmp_path / "m6"),
                   "--merge", str(gears), str(grasp), "--set", "subset=grasp_easy"])
     assert (tmp_path / "m6" / "table.md").read_text() == table
-    assert {r["task"] for r in _csv(tmp_path / "m6" / "sweep.csv")} == {"grasp_easy"}
+    assert {r["task"] for r in read_csv(tmp_path / "m6" / "sweep.csv")} == {"grasp_easy"}
     with pytest.raises(ValueError, match="two groups"):
         kinetix.merge(full, [gears, gears], tmp_path / "m2")
     with pytest.raises(ValueError, match="eval_envs"):
@@ -241,13 +236,13 @@ def test_screen_substitutes_then_the_chosen_group(piped, tmp_path, monkeypatch, 
                   "--screen-substitutes", "--stage", "experts"])
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == {"experts": "resumed"}
     res = json.loads((tmp_path / "out" / "screen" / "substitutes.json").read_text())
-    best = {r["level"]: float(r["best_solve"]) for r in _csv(piped["out"] / "experts.csv")}
+    best = {r["level"]: float(r["best_solve"]) for r in read_csv(piped["out"] / "experts.csv")}
     assert best["gears"] > best["grasp_easy"]  # the tiny expert learns gears only (test_expert_beats_random...)
     assert res["chosen"] == {"catapult": "gears"} and res["best_solve"] == best
     assert res["levels"] == ["car_launch", "gears"]
     # the candidates' experts.csv, then the group's: its level alone, no car_launch expert needed
-    assert [r["level"] for r in _csv(tmp_path / "out" / "screen" / "experts.csv")] == ["grasp_easy", "gears"]
-    assert [r["level"] for r in _csv(tmp_path / "out" / "experts.csv")] == ["gears"]
+    assert [r["level"] for r in read_csv(tmp_path / "out" / "screen" / "experts.csv")] == ["grasp_easy", "gears"]
+    assert [r["level"] for r in read_csv(tmp_path / "out" / "experts.csv")] == ["gears"]
     assert sorted(p.name for p in (run_dir / "experts").iterdir()) == ["gears.npz", "grasp_easy.npz"]
 
 

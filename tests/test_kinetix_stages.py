@@ -15,8 +15,7 @@ from acnet_jax import checkpoint, data, kinetix
 from acnet_jax import kinetix_stages as ks
 from acnet_jax import kinetix_sweep as kw
 from envs.kinetix import KinetixEnv, stack_levels
-
-LEVELS = ("gears", "grasp_easy")
+from tests.kinetix_run import LEVELS
 
 
 def test_work_items_run_the_headline_first_and_bid_last():

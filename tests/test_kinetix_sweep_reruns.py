@@ -7,7 +7,6 @@ test compiles and runs its own sweep program (~1 min on 2 cores), which would ot
 file's other tests on the same worker. Collected last (tests/conftest.py): that worker gets here after its
 other files, by when the pipeline run is done (else it waits for it).
 """
-import csv
 import json
 import shutil
 
@@ -15,11 +14,7 @@ import pytest
 
 from acnet_jax import kinetix
 from acnet_jax import kinetix_sweep as kw
-
-
-def _csv(path):
-    with open(path) as f:
-        return list(csv.DictReader(f))
+from tests.kinetix_run import read_csv
 
 
 def test_sweep_resumes_cell_by_cell(piped, tmp_path):
@@ -34,7 +29,7 @@ def test_sweep_resumes_cell_by_cell(piped, tmp_path):
     n_cells = len(kw.work_items(kp))
     assert n_cells == 7  # sync e=1; naive, rtc, acnet at (e, d) = (1, 0), (1, 1)
     assert any(f"resuming: {n_cells} cells" in ln for ln in logs) and not any("compiling" in ln for ln in logs)
-    assert _csv(tmp_path / "out" / "sweep.csv") == _csv(piped["out"] / "sweep.csv")
+    assert read_csv(tmp_path / "out" / "sweep.csv") == read_csv(piped["out"] / "sweep.csv")
 
 
 def test_sweep_cut_by_its_budget_writes_a_partial_table_then_resumes(piped, tmp_path):
@@ -55,14 +50,14 @@ def test_sweep_cut_by_its_budget_writes_a_partial_table_then_resumes(piped, tmp_
     assert "**Incomplete sweep**: 4 cells not evaluated" in table
     first3 = {(json.loads(c)["scheme"], json.loads(c)["e"], json.loads(c)["d"]) for c in cells[:3]}
     assert {(r["scheme"], int(r["e"]), int(r["d"]) if r["scheme"] != "sync" else 0)
-            for r in _csv(tmp_path / "out" / "sweep.csv")} == first3
+            for r in read_csv(tmp_path / "out" / "sweep.csv")} == first3
     # the cells arrive (here: restored, as a later call would have written them): the sweep completes
     (run_dir / "sweep_cells.jsonl").write_text("\n".join(cells) + "\n")
     did = kinetix.run(kinetix.get_preset("tiny", ["env_bench_steps=0"]), run_dir, tmp_path / "out", ["sweep"],
                       log=logs.append)
     assert did["sweep"] == "evaluated" and (run_dir / "sweep.csv").exists()
     assert "Incomplete" not in (tmp_path / "out" / "table.md").read_text()
-    assert _csv(tmp_path / "out" / "sweep.csv") == _csv(piped["out"] / "sweep.csv")
+    assert read_csv(tmp_path / "out" / "sweep.csv") == read_csv(piped["out"] / "sweep.csv")
 
 
 def test_sweep_batched_over_d_equals_one_cell_per_call(piped, tmp_path):
