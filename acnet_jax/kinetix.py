@@ -32,8 +32,8 @@ Budgets from throughput (`--preset probe` measures every rate below into stages.
   sweep     T = sum over calls of k * L * eval_envs * max_steps / X_eval(scheme, e, k)   (sweep.per_scheme;
             a call runs k <= max_delay_batch cells of one (scheme, e), one per d; the policy runs every e
             steps and the physics is faster per env at more envs, so X_eval grows with e and k); cells per
-            scheme: 24 (full grid) or 5 (headline), sync 8 or 4; the full preset's grid is 69 calls of 24
-            programs (kinetix_sweep.plan_calls), 144 of 16 with max_delay_batch=1
+            scheme: 24 (full grid) or 5 (headline), sync 8 or 4; the full preset's grid is 80 calls of 24
+            programs (kinetix_sweep.plan_calls), 168 of 16 with max_delay_batch=1 (8 schemes)
 plus the compile times (compile_s), overlapped where the code can. Measured on one H100 (experiments/results/
 kinetix*/): X_ppo 259k env-steps/s (24 runs x 512 envs; experts stage 288 s; 178k at 8 runs), X_data 222k (data 26 s),
 policies 37 vmapped steps/s at batch 512 for base and Training-time RTC, 26 for ACNet (K = 4): ~7.3 min for
@@ -142,7 +142,8 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, solve: dict | None,
 
     solve: {level: its best expert's solve rate} (experts.csv), or None.
 
-    missing: (scheme, e, d) cells not evaluated (a sweep cut by its time budget); they show as "–".
+    missing: (scheme, e, d) cells not evaluated on every level (a sweep cut by its time budget, or a merge of
+    groups swept with different schemes); they show as "–".
     """
     delays = sorted(kp.delays)
     head = kw.level_mean_rows(_complete(rows, missing), lambda d: max(1, d))
@@ -154,7 +155,8 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, solve: dict | None,
            f"Params: share trained after the base policy.", ""]
     if missing:
         head_missing = [c for c in missing if c[1] == max(1, c[2]) and c[0] != "sync"]
-        out += [f"**Incomplete sweep**: {len(missing)} cells not evaluated (time budget), {len(head_missing)} of "
+        out += [f"**Incomplete sweep**: {len(missing)} cells not evaluated on every level (time budget, or a scheme "
+                f"some level group was not swept with), {len(head_missing)} of "
                 f"them in this table: " + (", ".join(f"{s} d={d}" for s, e, d in head_missing) or "none") + ". "
                 f"An average over d > 0 with a missing d is marked *.", ""]
     out += ["| Method | " + " | ".join(f"d={d}" for d in delays) + " | Avg (d>0) | Jerk | Handoff | Params (%) |",
@@ -236,13 +238,15 @@ def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
     """One table from level groups' outputs (`--set subset=...` runs); returns the (scheme, e, d) cells missing.
 
     Each group's out dir holds sweep.csv and sweep_meta.json; their sweep knobs must equal kp's but for the
-    levels, and together the groups must hold only levels of kp or of `others` (known levels outside the
-    table, e.g. the preset's levels outside a --set subset: their rows are left out). A cell counts only when
-    every level of kp has it: incomplete ones stay in sweep.csv and show as missing in the table. The experts'
-    solve rates come from each group's experts.csv (its own levels' rows), merged into out_dir/experts.csv.
+    levels and the schemes, and together the groups must hold only levels of kp or of `others` (known levels
+    outside the table, e.g. the preset's levels outside a --set subset: their rows are left out). A group's
+    rows of schemes outside kp.schemes are left out too. A cell counts only when every level of kp has it:
+    incomplete ones (a sweep cut by its budget, a scheme some group was not swept with) stay in sweep.csv and
+    show as missing in the table. The experts' solve rates come from each group's experts.csv (its own levels'
+    rows), merged into out_dir/experts.csv.
     """
-    def knobs(cfg):
-        return {k: v for k, v in cfg.items() if k not in ("levels", "subset")}
+    def knobs(cfg):  # schemes may differ: a scheme added later (naive_base24) is missing where not swept
+        return {k: v for k, v in cfg.items() if k not in ("levels", "subset", "schemes")}
 
     want = knobs(json.loads(json.dumps(kp.stage_config("sweep"))))
     names, rows, owner, pct, expert_rows = ks.level_names(kp), [], {}, None, {}
@@ -258,7 +262,7 @@ def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
         if meta["pct"] != pct:
             raise ValueError(f"{g}: trainable % {meta['pct']} differ from another group's {pct}")
         g_rows = _read_sweep_csv(g / "sweep.csv")
-        g_rows = [r for r in g_rows if r["task"] not in others or r["task"] in names]
+        g_rows = [r for r in g_rows if (r["task"] not in others or r["task"] in names) and r["scheme"] in kp.schemes]
         for lv in sorted({r["task"] for r in g_rows}):
             if lv not in names:
                 raise ValueError(f"{g} holds level {lv!r}, not one of {names}")

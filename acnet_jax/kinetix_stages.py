@@ -37,7 +37,8 @@ from envs.kinetix import (NUM_MOTORS, NUM_THRUSTERS, SHIPPED_LEVELS, SUBSTITUTE_
                           SUBSTITUTE_LEVELS)
 
 LEVELS = SHIPPED_LEVELS + SUBSTITUTE_LEVELS
-SCHEMES = ("sync", "naive", "rtc", "bid", "training_rtc", "acnet", "acnet_rtc")
+# naive_base24 last: a diagnostic beside the paper's rows (schemes.SCHEMES says what it is)
+SCHEMES = ("sync", "naive", "rtc", "bid", "training_rtc", "acnet", "acnet_rtc", "naive_base24")
 STAGES = ("experts", "data", "policies", "sweep")
 ACT_LO = np.array([-1.0] * NUM_MOTORS + [0.0] * NUM_THRUSTERS, np.float32)
 ACT_HI = np.ones(NUM_MOTORS + NUM_THRUSTERS, np.float32)
@@ -632,7 +633,7 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
     trtc = stacked(stage("training_rtc", do_trtc))["params"]
     acn = stacked(stage("acnet", do_acnet))["trainable"]
     stats = stacked(cache["stats"])
-    run = pipeline.Run(p, cfg, stats, base, trtc, acnet_lib.split(b24["params"])[0], acn)
+    run = pipeline.Run(p, cfg, stats, base, trtc, acnet_lib.split(b24["params"])[0], acn, b24["params"])
     return run, info
 
 

@@ -7,8 +7,8 @@ deploy.make_rollout), so a program can also be vmapped over d: a job (`jobs`) ru
 cells of one (scheme, e) in one call, k times the envs, because Kinetix's physics steps faster per env at
 bigger batches (measured on GPU: 122k env-steps/s at 2048 envs, 222k at 6144). Programs are keyed
 (e, episode count, k), k = 1 being the plain unbatched one; BID runs fewer episodes (bid_eval_envs), so it
-has its own. Kinetix's physics dominates compile time: the full preset's grid is 69 calls of 24 programs
-(11 of them BID's; `plan_calls`), against 144 calls of 16 programs one cell per call. Programs are compiled
+has its own. Kinetix's physics dominates compile time: the full preset's grid is 80 calls of 24 programs
+(11 of them BID's; `plan_calls`), against 168 calls of 16 programs one cell per call. Programs are compiled
 ahead in a thread pool, in order of first use, while finished ones run. Cells run headline first
 (`work_items`) under an optional time budget (checked per job) and are persisted one by one. Sync is naive
 at d = 0 (the robot waits: the episode does not depend on d), reused for every d; naive runs first, so
@@ -123,7 +123,9 @@ def env_only_rate(prog: dict) -> dict:
 
 # Run order inside a phase: cheap schemes first, so a time budget cuts the expensive ones (BID samples 16 chunks).
 # Naive before sync: sync is naive at d = 0, so at e = 1 it reuses the d = 0 trace of naive's (d = 0, 1) call.
-COST_RANK = {"naive": 0, "sync": 1, "training_rtc": 2, "acnet": 3, "rtc": 4, "rtc_hard": 5, "acnet_rtc": 6, "bid": 7}
+# The naive_base24 diagnostic after them all: a budget cut takes it before any of the paper's schemes.
+COST_RANK = {"naive": 0, "sync": 1, "training_rtc": 2, "acnet": 3, "rtc": 4, "rtc_hard": 5, "acnet_rtc": 6, "bid": 7,
+             "naive_base24": 8}
 
 
 def episodes(kp: KinetixPreset, scheme: str) -> int:

@@ -75,6 +75,7 @@ class Run:
     training_rtc: dict
     acnet_frozen: dict
     acnet_trainable: dict
+    base24: dict | None = None   # the epoch-24 base (scheme naive_base24); None where a caller has no use for it
 
     def scheme_params(self, scheme: str) -> dict:
         if scheme.startswith("acnet"):
@@ -82,6 +83,10 @@ class Run:
             return {"policy": policy, "acnet": self.acnet_trainable["acnet"]}
         if scheme == "training_rtc":
             return {"policy": self.training_rtc}
+        if scheme == "naive_base24":
+            if self.base24 is None:
+                raise ValueError("scheme 'naive_base24' needs the epoch-24 base: this Run was built without base24")
+            return {"policy": self.base24}
         return {"policy": self.base}
 
     def param_report(self) -> dict:
@@ -162,7 +167,7 @@ def train_run(p: Preset, env, run_dir, demos_fn, seed: int = 0, force: bool = Fa
         return {"trainable": trainable}, h
 
     acn = stage("acnet", do_acnet)["trainable"]
-    run = Run(p, cfg, stats, base, trtc, acnet_lib.split(b24["params"])[0], acn)
+    run = Run(p, cfg, stats, base, trtc, acnet_lib.split(b24["params"])[0], acn, b24["params"])
     summary = {"config": rc, "provenance": provenance(), "demos": {"episodes": p.demos, "chunks": ds.size,
                "expert_success": demo_success}, "timings_s": timings, "params": run.param_report(),
                "final_loss": {k: (v[-1]["loss"] if v else None) for k, v in hist.items()}}
@@ -184,4 +189,4 @@ def load_run(p: Preset, env, run_dir) -> Run:
     params24, _, norm, _ = loaded["base24"]
     return Run(p, cfg, data.NormStats.from_dict(norm), loaded["base"][0]["params"],
                loaded["training_rtc"][0]["params"], acnet_lib.split(params24["params"])[0],
-               loaded["acnet"][0]["trainable"])
+               loaded["acnet"][0]["trainable"], params24["params"])

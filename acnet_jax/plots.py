@@ -10,9 +10,10 @@ import numpy as np  # noqa: E402
 
 STYLE = {"sync": ("k", ":"), "naive": ("tab:red", "-"), "rtc": ("tab:blue", "-"), "rtc_hard": ("tab:cyan", "--"),
          "bid": ("tab:purple", "-"), "training_rtc": ("tab:orange", "-"), "acnet": ("tab:green", "-"),
-         "acnet_rtc": ("tab:olive", "--")}
+         "acnet_rtc": ("tab:olive", "--"), "naive_base24": ("tab:brown", "--")}
 LABEL = {"sync": "Sync", "naive": "Naive Async", "rtc": "RTC", "rtc_hard": "RTC (hard mask)", "bid": "BID",
-         "training_rtc": "Training-RTC", "acnet": "ACNet", "acnet_rtc": "ACNet + RTC"}
+         "training_rtc": "Training-RTC", "acnet": "ACNet", "acnet_rtc": "ACNet + RTC",
+         "naive_base24": "Naive (base24)"}
 
 
 def success_vs_delay(rows: list[dict], path, title: str, style: dict | None = None) -> None:

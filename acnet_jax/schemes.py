@@ -18,7 +18,9 @@ from acnet_jax import acnet as acnet_lib
 from acnet_jax import flow, model
 from acnet_jax.config import ACNetConfig, FlowConfig, ModelConfig
 
-SCHEMES = ("sync", "naive", "rtc", "rtc_hard", "bid", "training_rtc", "acnet", "acnet_rtc")
+# naive_base24: naive on the epoch-24 base that ACNet and Training-time RTC start from (a diagnostic: it
+# separates what the adapter adds from what the shorter base training costs; pipeline.Run.scheme_params).
+SCHEMES = ("sync", "naive", "rtc", "rtc_hard", "bid", "training_rtc", "acnet", "acnet_rtc", "naive_base24")
 Scheme = Callable[[dict, jax.Array, jax.Array, jax.Array, jax.Array], jax.Array]
 
 
@@ -123,6 +125,6 @@ def make_scheme(name: str, cfg: ModelConfig, fcfg: FlowConfig, e: int, acfg: ACN
         kp, kn = jax.random.split(key)
         return rtc(params, latent, prev, d, kn, residuals=acnet_res(params, prev, d, kp))
 
-    return {"sync": plain, "naive": plain, "rtc": rtc,
+    return {"sync": plain, "naive": plain, "naive_base24": plain, "rtc": rtc,
             "rtc_hard": lambda *args: rtc(*args, hard=True), "bid": bid,
             "training_rtc": training_rtc, "acnet": acnet, "acnet_rtc": acnet_rtc}[name]

@@ -48,7 +48,7 @@ def train_variants(p, env, run_dir, demos_fn, seed=0, log=print) -> dict:
     """{variant: (scheme, params for deploy)} plus every ACNet variant's loss history."""
     pipeline.train_run(p, env, run_dir, demos_fn, seed=seed, log=log)
     run = pipeline.load_run(p, env, run_dir)
-    b24 = checkpoint.load(pathlib.Path(run_dir) / "base24.ckpt")[0]["params"]
+    b24 = run.base24
     kdemo, _, _, _, kacnet = pipeline.stage_keys(seed)
     ds = None
     hist = {"acnet8@base24": checkpoint.load(pathlib.Path(run_dir) / "acnet.ckpt")[3]["history"]}
@@ -80,7 +80,7 @@ def train_variants(p, env, run_dir, demos_fn, seed=0, log=print) -> dict:
     ep = p.train.extra_epochs
     a24 = acnet_variant("acnet24@base24", b24, 3 * ep)
     a8_32 = acnet_variant("acnet8@base32", run.base, ep)
-    pol = {"naive@base24": ("naive", {"policy": b24}),
+    pol = {"naive@base24": ("naive", run.scheme_params("naive_base24")),
            "naive@base32": ("naive", run.scheme_params("naive")),
            "acnet8@base24": ("acnet", run.scheme_params("acnet")),
            "acnet24@base24": ("acnet", acnet_params(b24, a24)),

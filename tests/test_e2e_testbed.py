@@ -3,6 +3,7 @@ smoothing the handoff relative to naive stitching."""
 import csv
 import dataclasses
 
+import jax
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -44,6 +45,19 @@ def test_every_stage_writes_a_checkpoint_and_resumes(trained):
     pipeline.train_run(PRESET, env, run_dir, scripted_demos, seed=0, log=logs.append)
     assert sum("resumed" in line for line in logs) == len(pipeline.STAGES)
     assert not any("epoch" in line for line in logs)
+
+
+def test_loaded_run_holds_the_epoch24_base(trained):
+    """Scheme naive_base24 deploys base24.ckpt (the base ACNet adapts); a Run built without it says so."""
+    env, run_dir, _ = trained
+    run = pipeline.load_run(PRESET, env, run_dir)
+    want = checkpoint.load(run_dir / "base24.ckpt")[0]["params"]
+    got = run.scheme_params("naive_base24")["policy"]
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    assert all(np.array_equal(g, w) for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)))
+    assert not all(np.array_equal(g, b) for g, b in zip(jax.tree.leaves(got), jax.tree.leaves(run.base)))
+    with pytest.raises(ValueError, match="naive_base24.*without base24"):
+        dataclasses.replace(run, base24=None).scheme_params("naive_base24")
 
 
 def test_sweep_files(swept):

@@ -91,6 +91,23 @@ def test_sweep_csv_schema(piped):
         assert by[(lv, "sync", 1)]["jerk"] == by[(lv, "naive", 0)]["jerk"]
 
 
+def test_resumed_policies_hold_the_epoch24_base(piped):
+    """The sweep's Run carries base24 for the naive_base24 scheme: the stacked base24.ckpt, not base.ckpt."""
+    from envs.kinetix import KinetixEnv
+
+    kp = piped["kp"]
+    env = KinetixEnv(kp.levels[0], action_noise=kp.action_noise, max_steps=kp.max_steps)
+    run, _ = ks.train_policies(kp, env, lambda: pytest.fail("resumed policies asked for data"), piped["run"],
+                               jax.random.key(0), log=lambda s: None)
+    want = checkpoint.load(piped["run"] / "base24.ckpt")[0]["params"]
+    got = run.scheme_params("naive_base24")["policy"]
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_array_equal(np.asarray(g)[: len(LEVELS)], w)
+    base = jax.tree.leaves(run.scheme_params("naive")["policy"])
+    assert any(not np.array_equal(np.asarray(b), np.asarray(g)) for b, g in zip(base, jax.tree.leaves(got)))
+
+
 def test_table_layout(piped):
     table = (piped["out"] / "table.md").read_text()
     head = [ln for ln in table.splitlines() if ln.startswith("| Method")][0]
@@ -211,6 +228,17 @@ def test_merge_checks_its_groups(piped, tmp_path):
                   "--merge", str(gears), str(grasp), "--set", "subset=grasp_easy"])
     assert (tmp_path / "m6" / "table.md").read_text() == table
     assert {r["task"] for r in read_csv(tmp_path / "m6" / "sweep.csv")} == {"grasp_easy"}
+    # groups swept with other schemes merge: a scheme the merge adds is missing (cells, not a table row),
+    # one it drops is left out of the csv
+    more = kinetix.get_preset("tiny", ["schemes=sync,naive,rtc,acnet,naive_base24"])
+    missing = kinetix.merge(more, [gears, grasp], tmp_path / "m7")
+    assert sorted(missing) == [("naive_base24", 1, 0), ("naive_base24", 1, 1)]
+    table = (tmp_path / "m7" / "table.md").read_text()
+    assert "**Incomplete sweep**: 2 cells" in table and "naive_base24 d=1" in table and "| ACNet |" in table
+    assert "| Naive (base24)" not in table
+    fewer = kinetix.get_preset("tiny", ["schemes=sync,naive"])
+    assert kinetix.merge(fewer, [gears, grasp], tmp_path / "m8") == []
+    assert {r["scheme"] for r in read_csv(tmp_path / "m8" / "sweep.csv")} == {"sync", "naive"}
     with pytest.raises(ValueError, match="two groups"):
         kinetix.merge(full, [gears, gears], tmp_path / "m2")
     with pytest.raises(ValueError, match="eval_envs"):

@@ -51,7 +51,8 @@ def test_jobs_batch_consecutive_cells_of_one_scheme_and_e():
 
 
 def test_full_grid_calls_and_programs():
-    """The full preset's grid: 69 calls of 24 programs (e, episodes, k), against 144 one-cell calls of 16."""
+    """The full preset's grid (8 schemes): 80 calls of 24 programs (e, episodes, k), against 168 one-cell calls
+    of 16."""
     plan = {}
     for k in (1, 5):
         kp = kinetix.get_preset("full", [f"max_delay_batch={k}"])
@@ -60,7 +61,7 @@ def test_full_grid_calls_and_programs():
         traces = [("naive" if c.scheme == "sync" else c.scheme, c.e, d) for c in calls for d in c.run]
         assert len(traces) == len(set(traces)) == len({("naive" if s == "sync" else s, e, d)  # each one once
                                                       for s, e, d in kw.work_items(kp)})
-    assert plan == {1: (144, 16), 5: (69, 24)}
+    assert plan == {1: (168, 16), 5: (80, 24)}
 
 
 def test_chunk_targets_match_from_episodes():
