@@ -48,8 +48,9 @@ def sweep_grid(kp: KinetixPreset) -> dict[int, list[int]]:
 
 
 def branches(kp: KinetixPreset, scheme_names=None) -> list[str]:
-    """The schemes compiled into a program for these schemes (default kp.schemes; sync runs as naive at d = 0)."""
-    names = ["naive" if s == "sync" else s for s in (kp.schemes if scheme_names is None else scheme_names)]
+    """The samplers compiled into a program for these schemes (default kp.schemes; sync and naive_base24 run as
+    naive, schemes.SAMPLER)."""
+    names = [schemes.SAMPLER.get(s, s) for s in (kp.schemes if scheme_names is None else scheme_names)]
     firsts = [schemes.FIRST_CHUNK.get(s, s) for s in names]
     return list(dict.fromkeys(names + firsts))
 
@@ -183,8 +184,8 @@ def _program_groups(kp: KinetixPreset) -> tuple[dict, dict]:
 
 
 def _branch_ids(kp: KinetixPreset, bnames: dict, s: str) -> tuple[int, int]:
-    """(scheme branch, first-chunk branch) indices of scheme s in its program (sync runs as naive)."""
-    b, names = "naive" if s == "sync" else s, bnames[episodes(kp, s)]
+    """(scheme branch, first-chunk branch) indices of scheme s in its program (schemes.SAMPLER)."""
+    b, names = schemes.SAMPLER.get(s, s), bnames[episodes(kp, s)]
     return names.index(b), names.index(schemes.FIRST_CHUNK.get(b, b))
 
 

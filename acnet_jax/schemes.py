@@ -79,6 +79,8 @@ def prefix_hook(y: jax.Array, d) -> flow.Hook:
 
 # The first chunk of an episode has no previous chunk: guided schemes start from their unguided sampler.
 FIRST_CHUNK = {"rtc": "naive", "rtc_hard": "naive", "bid": "naive", "acnet_rtc": "acnet"}
+# Schemes that are another's sampler run on other params (sync: naive at d = 0): one compiled branch serves both.
+SAMPLER = {"sync": "naive", "naive_base24": "naive"}
 
 
 def make_scheme(name: str, cfg: ModelConfig, fcfg: FlowConfig, e: int, acfg: ACNetConfig | None = None,
