@@ -189,15 +189,21 @@ def _branch_ids(kp: KinetixPreset, bnames: dict, s: str) -> tuple[int, int]:
     return names.index(b), names.index(schemes.FIRST_CHUNK.get(b, b))
 
 
+def _trace_id(kp: KinetixPreset, bnames: dict, s: str) -> tuple:
+    """What a trace depends on but (e, d, n): the params (sync deploys naive's; naive_base24 has its own, on
+    naive's branch) and the scheme and first-chunk branches."""
+    return ("naive" if s == "sync" else s, *_branch_ids(kp, bnames, s))
+
+
 def plan_calls(kp: KinetixPreset, cells) -> list[Call]:
-    """The jobs of `cells` (in order), each with the d's it must compute: a trace (branch, first, e, d, n) made
+    """The jobs of `cells` (in order), each with the d's it must compute: a trace (_trace_id, e, d, n) made
     by an earlier job is reused. Programs are the distinct Call.program of calls with a non-empty `run`."""
     _, bnames = _program_groups(kp)
     seen, out = set(), []
     for s, e, ds in jobs(kp, cells):
-        n, (bi, fi) = episodes(kp, s), _branch_ids(kp, bnames, s)
-        run = tuple(d for d in ds if (bi, fi, e, d, n) not in seen)
-        seen.update((bi, fi, e, d, n) for d in run)
+        n, tid = episodes(kp, s), _trace_id(kp, bnames, s)
+        run = tuple(d for d in ds if (*tid, e, d, n) not in seen)
+        seen.update((*tid, e, d, n) for d in run)
         out.append(Call(s, e, ds, run, n))
     return out
 
@@ -263,7 +269,7 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
             f"{sum(bool(c.run) for c in calls)} calls of <= {kp.max_delay_batch} delays; compiling {len(progs)} "
             f"programs with {kp.compile_workers} threads"
             + (f"; budget {kp.sweep_budget_s:.0f}s" if kp.sweep_budget_s else ""))
-    traces = {}  # (branch, first, e, d, n) -> Trace: sync reuses naive's d = 0 cell
+    traces = {}  # (*_trace_id, e, d, n) -> Trace: sync reuses naive's d = 0 cell
     missing = []
     n_done = 0  # cells finished by this call
     # Tracing and lowering hold the GIL, so parallel lowerings only delay each other: one thread lowers in
@@ -280,6 +286,7 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
                 break
             s, e, n = c.scheme, c.e, c.n
             bi, fi = ids[s]
+            tid = _trace_id(kp, bnames, s)
             if c.run:
                 pk, k = c.program, len(c.run)
                 # Compile ahead in order of first use: this job's program and the next compile_workers - 1.
@@ -295,7 +302,7 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
                 out = jax.device_get(compiled[pk](levels, run.stats, params[s], c_keys, c_ds, i32(bi), i32(fi)))
                 el = time.perf_counter() - t
                 for i, d in enumerate(c.run):
-                    traces[(bi, fi, e, d, n)] = _take(out, i) if k > 1 else out
+                    traces[(*tid, e, d, n)] = _take(out, i) if k > 1 else out
                 steps = lp * n * k * (-(-kp.max_steps // e)) * e
                 timing["run_s"] += el
                 timing["env_steps"] += steps
@@ -304,12 +311,12 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
                 ps["run_s"] += el
                 ps["env_steps"] += steps
                 el_all, done = time.perf_counter() - t0, n_done + len(c.ds)
-                succ = " ".join(f"{np.mean(traces[(bi, fi, e, d, n)].success[:L]):.3f}" for d in c.run)
+                succ = " ".join(f"{np.mean(traces[(*tid, e, d, n)].success[:L]):.3f}" for d in c.run)
                 log(f"[sweep] {s:>12} e={e} d={','.join(map(str, c.run))}  success {succ} (mean of {L} levels)  "
                     f"{steps / el:,.0f} env-steps/s  ({done}/{len(todo)}, {el_all:.0f}s, ETA "
                     f"{el_all / done * (len(todo) - done):.0f}s)")
             for d in c.ds:
-                tr = traces[(bi, fi, e, d, n)]
+                tr = traces[(*tid, e, d, n)]
                 cell = [sweep.cell_row(run.preset, names[i], s, d, e, _take(tr, i)) for i in range(L)]
                 if s == "sync":
                     cell = [dict(r, d=int(dd)) for dd in grid[e] for r in cell]
