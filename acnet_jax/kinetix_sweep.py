@@ -235,6 +235,7 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
     # One program per (e, episode count, k); it holds the branches of the schemes run at that count.
     group, bnames = _program_groups(kp)
     ids = {s: _branch_ids(kp, bnames, s) for s in kp.schemes}
+    tids = {s: _trace_id(kp, bnames, s) for s in kp.schemes}
     params = {s: _scheme_params(run, s) for s in kp.schemes}
     i32 = jnp.int32
 
@@ -285,8 +286,7 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
                     f"call")
                 break
             s, e, n = c.scheme, c.e, c.n
-            bi, fi = ids[s]
-            tid = _trace_id(kp, bnames, s)
+            (bi, fi), tid = ids[s], tids[s]
             if c.run:
                 pk, k = c.program, len(c.run)
                 # Compile ahead in order of first use: this job's program and the next compile_workers - 1.

@@ -89,6 +89,7 @@ def make_scheme(name: str, cfg: ModelConfig, fcfg: FlowConfig, e: int, acfg: ACN
         raise ValueError(f"unknown scheme {name!r}; choose from {', '.join(SCHEMES)}")
     if name.startswith("acnet") and acfg is None:
         raise ValueError(f"scheme {name!r} needs an ACNetConfig")
+    sampler = SAMPLER.get(name, name)
     h, a, k = cfg.horizon, cfg.action_dim, fcfg.num_steps
 
     def noise(key):
@@ -127,6 +128,5 @@ def make_scheme(name: str, cfg: ModelConfig, fcfg: FlowConfig, e: int, acfg: ACN
         kp, kn = jax.random.split(key)
         return rtc(params, latent, prev, d, kn, residuals=acnet_res(params, prev, d, kp))
 
-    return {"sync": plain, "naive": plain, "naive_base24": plain, "rtc": rtc,
-            "rtc_hard": lambda *args: rtc(*args, hard=True), "bid": bid,
-            "training_rtc": training_rtc, "acnet": acnet, "acnet_rtc": acnet_rtc}[name]
+    return {"naive": plain, "rtc": rtc, "rtc_hard": lambda *args: rtc(*args, hard=True), "bid": bid,
+            "training_rtc": training_rtc, "acnet": acnet, "acnet_rtc": acnet_rtc}[sampler]
