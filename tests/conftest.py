@@ -9,8 +9,8 @@ checks; it cuts the suite's CPU time and keeps both workers busy (measured on 2 
   cores): the workers are the parallelism. Two workers' default pools (a thread per core each) oversubscribe
   the cores, and small Kinetix programs run faster on one thread anyway (env-only stepping: 11.9 s on one
   thread, 13.6 s and 1.3x the CPU time on two). XLA's compiles keep their own threads.
-- Compilation cache: one persistent XLA cache per run (a new temp dir, shared by the workers, removed at the
-  end), so a program compiled again by a later test (the same HLO from a new closure: e.g. the testbed e2e
+- Compilation cache: one persistent XLA cache per run (under the run's pytest basetemp, shared by the workers,
+  removed at the end; a killed run's is pruned with its basetemp by pytest's own retention), so a program compiled again by a later test (the same HLO from a new closure: e.g. the testbed e2e
   file's ACNet-gap variants retrain with its fixture's programs) is loaded, not recompiled. A hit is the
   executable the first compile produced: the same results as a fresh compile.
 - GC: tracing a Kinetix program allocates millions of short-lived objects, and Python's default thresholds
@@ -20,7 +20,8 @@ Set PJRT_NPROC or JAX_COMPILATION_CACHE_DIR yourself to override the second and 
 import gc
 import os
 import shutil
-import tempfile
+
+import pytest
 
 from tests.kinetix_run import piped  # noqa: F401  (the Kinetix pipeline run, shared by the workers)
 
@@ -35,13 +36,16 @@ if _workers > 1:
 gc.set_threshold(100_000, 50, 100)
 
 
+@pytest.hookimpl(trylast=True)  # after the tmpdir plugin made config._tmp_path_factory
 def pytest_configure(config):
     if hasattr(config.option, "loadscopereorder"):  # xdist would send files in order of test count instead
         config.option.loadscopereorder = False
     if "JAX_COMPILATION_CACHE_DIR" in os.environ:
         return
     if not os.environ.get(_CACHE_ENV):
-        os.environ[_CACHE_ENV] = config._acnet_xla_cache = tempfile.mkdtemp(prefix="acnet-jax-xla-cache-")
+        cache = config._tmp_path_factory.getbasetemp() / "acnet-jax-xla-cache"
+        cache.mkdir(exist_ok=True)
+        os.environ[_CACHE_ENV] = config._acnet_xla_cache = str(cache)
     if getattr(config.option, "dist", "no") != "no" and "PYTEST_XDIST_WORKER" not in os.environ:
         return  # the xdist controller runs no test; its workers start after this and inherit the dir
     import jax
