@@ -11,6 +11,10 @@ the groups' --out dirs merge into the full table (cells count only once every le
 
     python -m acnet_jax.kinetix --preset full --out runs/g0 --set subset=grasp_easy,hard_lunar_lander --deadline-s 440
     python -m acnet_jax.kinetix --preset full --out experiments/results/kinetix --merge runs/g0 runs/g1 runs/g2
+    python -m acnet_jax.kinetix --preset full --out ... --merge runs/g0:chain_lander,car_launch runs/g0a ...
+
+(`DIR:a,b` takes only levels a and b from a group: a part of a group rerun in a shorter device call
+replaces those levels' rows, the other levels come from the old group.)
 
 A stage whose artifact is in the run dir is skipped (made with other knobs: an error naming them);
 `--force` redoes the named stages and every later one. Budgets are knobs of KinetixPreset
@@ -243,14 +247,15 @@ def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
     rows of schemes outside kp.schemes are left out too. A cell counts only when every level of kp has it:
     incomplete ones (a sweep cut by its budget, a scheme some group was not swept with) stay in sweep.csv and
     show as missing in the table. The experts' solve rates come from each group's experts.csv (its own levels'
-    rows), merged into out_dir/experts.csv.
+    rows), merged into out_dir/experts.csv. An entry `DIR:a,b` takes only levels a and b from DIR (each must
+    be in its sweep.csv).
     """
     def knobs(cfg):  # schemes may differ: a scheme added later (naive_base24) is missing where not swept
         return {k: v for k, v in cfg.items() if k not in ("levels", "subset", "schemes")}
 
     want = knobs(json.loads(json.dumps(kp.stage_config("sweep"))))
     names, rows, owner, pct, expert_rows = ks.level_names(kp), [], {}, None, {}
-    for g in map(pathlib.Path, group_outs):
+    for g, take in map(_group_arg, group_outs):
         meta_path = g / "sweep_meta.json"
         if not meta_path.exists() or not (g / "sweep.csv").exists():
             raise FileNotFoundError(f"{g}: no sweep_meta.json / sweep.csv (not a level group's --out dir?)")
@@ -262,6 +267,11 @@ def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
         if meta["pct"] != pct:
             raise ValueError(f"{g}: trainable % {meta['pct']} differ from another group's {pct}")
         g_rows = _read_sweep_csv(g / "sweep.csv")
+        if take is not None:
+            absent = sorted(set(take) - {r["task"] for r in g_rows})
+            if absent:
+                raise ValueError(f"{g}:{','.join(take)}: no rows of level(s) {absent} in its sweep.csv")
+            g_rows = [r for r in g_rows if r["task"] in take]
         g_rows = [r for r in g_rows if (r["task"] not in others or r["task"] in names) and r["scheme"] in kp.schemes]
         for lv in sorted({r["task"] for r in g_rows}):
             if lv not in names:
@@ -286,6 +296,14 @@ def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
     log(f"[merge] {len(rows)} rows of {len(owner)}/{len(names)} levels from {len(group_outs)} groups; "
         f"{len(missing)} of {len(kw.work_items(kp))} cells incomplete; wrote {out / 'table.md'}")
     return missing
+
+
+def _group_arg(arg) -> tuple[pathlib.Path, tuple[str, ...] | None]:
+    """A --merge entry: DIR (all its levels) or DIR:a,b (levels a and b only; a path may hold ':' itself)."""
+    head, sep, tail = str(arg).rpartition(":")
+    if sep and tail and "/" not in tail and not pathlib.Path(arg).exists():
+        return pathlib.Path(head), tuple(t for t in tail.split(",") if t)
+    return pathlib.Path(arg), None
 
 
 class _Stages:
@@ -524,7 +542,8 @@ def main(argv=None) -> None:
     ap.add_argument("--merge", nargs="+", default=None, metavar="GROUP_OUT",
                     help="instead of running: one table from level groups' --out dirs (runs with --set subset=...) "
                          "over the preset's levels, or over --set subset=... when given (rows of the preset's other "
-                         "levels left out); the expert solve rates come from the groups' experts.csv")
+                         "levels left out); the expert solve rates come from the groups' experts.csv. "
+                         "GROUP_OUT:a,b takes only levels a, b from that group (part of a group rerun)")
     ap.add_argument("--screen-substitutes", action="store_true",
                     help="first train the experts of every substitute candidate (envs.kinetix."
                          "SUBSTITUTE_CANDIDATES) that has none in --run-dir, write their experts.csv and the "

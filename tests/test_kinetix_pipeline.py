@@ -241,6 +241,17 @@ def test_merge_checks_its_groups(piped, tmp_path):
     assert {r["scheme"] for r in read_csv(tmp_path / "m8" / "sweep.csv")} == {"sync", "naive"}
     with pytest.raises(ValueError, match="two groups"):
         kinetix.merge(full, [gears, gears], tmp_path / "m2")
+    # DIR:levels takes only those levels from a group: a part of a group rerun joins the rest of the old group
+    both = tmp_path / "both"
+    shutil.copytree(piped["out"], both)  # one group holding both levels
+    assert kinetix.merge(full, [f"{both}:gears", grasp], tmp_path / "m9") == []
+    assert kinetix.merge(full, [gears, grasp], tmp_path / "m12") == []
+    for name in ("sweep.csv", "table.md", "experts.csv"):
+        assert (tmp_path / "m9" / name).read_text() == (tmp_path / "m12" / name).read_text()
+    with pytest.raises(ValueError, match="two groups"):
+        kinetix.merge(full, [f"{both}:gears,grasp_easy", grasp], tmp_path / "m10")
+    with pytest.raises(ValueError, match=r"level\(s\) \['chain_lander'\]"):
+        kinetix.merge(full, [f"{gears}:gears,chain_lander", grasp], tmp_path / "m11")
     with pytest.raises(ValueError, match="eval_envs"):
         kinetix.merge(kinetix.get_preset("tiny", ["eval_envs=32"]), [gears], tmp_path / "m3")
     with pytest.raises(ValueError, match="'gears', not one of"):
