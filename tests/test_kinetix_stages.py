@@ -176,3 +176,13 @@ def test_sweep_grid():
     head = kw.sweep_grid(kinetix.get_preset("full", ["grid=headline"]))
     assert head == {1: [0, 1], 2: [2], 3: [3], 4: [4]}
     assert kw.branches(kinetix.get_preset("full")) == ["naive", "rtc", "bid", "training_rtc", "acnet", "acnet_rtc"]
+
+
+def test_merge_entry_names_a_dir_and_maybe_its_levels(tmp_path):
+    """--merge DIR:a,b: the levels after the last ':'; a path that exists (':' in its name) stays whole."""
+    colon = tmp_path / "g:0"
+    colon.mkdir()
+    assert kinetix._group_arg(f"{tmp_path}/g0:gears,grasp_easy") == (tmp_path / "g0", ("gears", "grasp_easy"))
+    assert kinetix._group_arg(tmp_path / "g0") == (tmp_path / "g0", None)
+    assert kinetix._group_arg(str(colon)) == (colon, None)
+    assert kinetix._group_arg(f"{tmp_path}/g:1/out") == (tmp_path / "g:1" / "out", None)  # no levels after ':'
