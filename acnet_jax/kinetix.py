@@ -11,7 +11,7 @@ the groups' --out dirs merge into the full table (cells count only once every le
 
     python -m acnet_jax.kinetix --preset full --out runs/g0 --set subset=grasp_easy,hard_lunar_lander --deadline-s 440
     python -m acnet_jax.kinetix --preset full --out experiments/results/kinetix --merge runs/g0 runs/g1 runs/g2
-    python -m acnet_jax.kinetix --preset full --out ... --merge runs/g0:chain_lander,car_launch runs/g0a ...
+    python -m acnet_jax.kinetix --preset full --out OUT --merge runs/g0:mjc_half_cheetah,mjc_swimmer runs/g0a runs/g1
 
 (`DIR:a,b` takes only levels a and b from a group: a part of a group rerun in a shorter device call
 replaces those levels' rows, the other levels come from the old group.)

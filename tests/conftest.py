@@ -10,8 +10,9 @@ checks; it cuts the suite's CPU time and keeps both workers busy (measured on 2 
   the cores, and small Kinetix programs run faster on one thread anyway (env-only stepping: 11.9 s on one
   thread, 13.6 s and 1.3x the CPU time on two). XLA's compiles keep their own threads.
 - Compilation cache: one persistent XLA cache per run (under the run's pytest basetemp, shared by the workers,
-  removed at the end; a killed run's is pruned with its basetemp by pytest's own retention), so a program compiled again by a later test (the same HLO from a new closure: e.g. the testbed e2e
-  file's ACNet-gap variants retrain with its fixture's programs) is loaded, not recompiled. A hit is the
+  removed at the end; a killed run's goes with its basetemp, by pytest's own retention), so a program
+  compiled again by a later test (the same HLO from a new closure: e.g. the testbed e2e file's ACNet-gap
+  variants retrain with its fixture's programs) is loaded, not recompiled. A hit is the
   executable the first compile produced: the same results as a fresh compile.
 - GC: tracing a Kinetix program allocates millions of short-lived objects, and Python's default thresholds
   collect every 700 net allocations (tracing + lowering the env-only program: 8.1 s default, 5.8 s raised).
