@@ -23,8 +23,10 @@ A stage whose artifact is in the run dir is skipped (made with other knobs: an e
 Run dir: experts/<level>.npz (one level's kept PPO actors, bfloat16, ~1 MB, + solve rates; keyed by the
 level, so any run or group that needs that level reuses it), data.json (the imitation data itself is
 regenerated from the experts and the seed whenever a policy stage must train), base24 / base /
-training_rtc / acnet .ckpt (stacked per level), sweep_cells.jsonl (finished (scheme, e, d) cells: the
-sweep resumes cell by cell), sweep_meta.json (complete or not), sweep.csv when the sweep is complete.
+training_rtc / acnet .ckpt (stacked per level), sweep_cells.jsonl (finished (scheme, e, d) cells, each
+with the fingerprint of the policies it was swept with: the sweep resumes cell by cell, also on a fresh
+machine whose retrained policies have the same fingerprint), sweep_meta.json (complete or not), sweep.csv
+when the sweep is complete.
 Outputs (--out): experts.csv, sweep.csv, table.md, success_vs_delay.png, success_vs_horizon.png (the full
 grid's e > max(1, d) cells, once some are complete), stages.json.
 
@@ -439,7 +441,8 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
             steps = {n: v["steps_per_level"] for n, v in info.items() if "steps_per_level" in v}
             book.record("policies", time.perf_counter() - t, stage_s={n: v["seconds"] for n, v in info.items()},
                         epoch_s={n: v["history"]["epoch_s"] for n, v in info.items() if "steps_per_level" in v},
-                        steps_per_level_per_epoch=steps, params=ks.param_report(run_obj))
+                        steps_per_level_per_epoch=steps, params=ks.param_report(run_obj),
+                        fingerprint=run_obj.fingerprint())
         did["policies"] = "trained" if missing else "resumed"
 
     # ---- sweep
@@ -458,18 +461,27 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
             (out / "sweep_meta.json").write_text(meta_path.read_text())
             did["sweep"] = "resumed"
         else:
-            done = {}
+            # a finished cell holds only for the policies it was swept with: on a fresh machine (cells carried
+            # back, policies retrained) it is reused only if training reproduced them bit for bit
+            done, stale, fp = {}, set(), run_obj.fingerprint()
             if cells_path.exists():
                 for line in cells_path.read_text().splitlines():
                     c = json.loads(line)
                     if c["config"] == json.loads(json.dumps(cfg)) and "d" in c:
-                        done[(c["scheme"], c["e"], c["d"])] = c["rows"]
+                        if c.get("policies") == fp:
+                            done[(c["scheme"], c["e"], c["d"])] = c["rows"]
+                        else:
+                            stale.add(c.get("policies"))
+            if stale:
+                log(f"[sweep] {cells_path} holds cells swept with other policies (fingerprint "
+                    f"{', '.join(map(str, sorted(stale, key=str)))}, this run's {fp}): sweeping them again")
             if done:
                 log(f"[sweep] resuming: {len(done)} cells already done")
 
             def on_cell(s, e, d, cell_rows):
                 with open(cells_path, "a") as f:
-                    f.write(json.dumps({"config": cfg, "scheme": s, "e": e, "d": d, "rows": cell_rows}) + "\n")
+                    f.write(json.dumps({"config": cfg, "policies": fp, "scheme": s, "e": e, "d": d,
+                                        "rows": cell_rows}) + "\n")
                 done[(s, e, d)] = cell_rows
                 # csv and table follow every cell: a run stopped at any point leaves what it finished (the
                 # plot, ~1 s each, only at the end)
@@ -504,7 +516,7 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                         env_steps=timing["env_steps"], async_eval_env_steps_per_s=timing["env_steps_per_s"],
                         env_only_env_steps_per_s=bench and bench["env_steps_per_s"], env_only=bench,
                         per_scheme=timing["per_scheme"], calls=timing["calls"], programs=timing["programs"],
-                        max_delay_batch=kg.max_delay_batch, cells_resumed=n_before,
+                        max_delay_batch=kg.max_delay_batch, fingerprint=fp, cells_resumed=n_before,
                         cells_missing=len(timing["missing"]), budget_s=budget)
             did["sweep"] = "evaluated" if complete else f"partial ({len(timing['missing'])} cells left)"
         write_sweep_outputs(kg, rows, pct, solve, out, missing)

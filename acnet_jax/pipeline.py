@@ -7,6 +7,7 @@ JSON (losses, timings, parameter counts) is.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import pathlib
@@ -57,6 +58,16 @@ def provenance() -> dict:
             "python": platform.python_version(), "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
 
 
+def fingerprint(tree) -> str:
+    """A short hash of a pytree's structure, shapes, dtypes and exact bytes (any one changed bit changes it)."""
+    h = hashlib.sha256(str(jax.tree.structure(tree)).encode())
+    for x in jax.tree.leaves(jax.device_get(tree)):
+        x = np.ascontiguousarray(x)
+        h.update(f"{x.dtype}{x.shape}".encode())
+        h.update(x.tobytes())
+    return h.hexdigest()[:16]
+
+
 def _opt_to_dict(s: optim.AdamState) -> dict:
     return {"step": s.step, "mu": s.mu, "nu": s.nu}
 
@@ -91,6 +102,12 @@ class Run:
 
     def param_report(self) -> dict:
         return acnet_lib.param_report(self.base, self.acnet_trainable["acnet"])
+
+    def fingerprint(self) -> str:
+        """fingerprint() of everything the sweep deploys: equal on a fresh machine only if training there
+        reproduced these policies bit for bit (then cells swept with them still hold)."""
+        return fingerprint((self.stats, self.base, self.training_rtc, self.acnet_frozen, self.acnet_trainable,
+                            self.base24))
 
 
 STAGES = ("base24", "base", "training_rtc", "acnet")

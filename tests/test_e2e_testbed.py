@@ -60,6 +60,23 @@ def test_loaded_run_holds_the_epoch24_base(trained):
         dataclasses.replace(run, base24=None).scheme_params("naive_base24")
 
 
+def test_run_fingerprint_names_its_exact_policies(trained):
+    """Two loads of one run share a fingerprint; one flipped bit in any policy, or a dropped base24, changes it."""
+    env, run_dir, _ = trained
+    run = pipeline.load_run(PRESET, env, run_dir)
+    fp = run.fingerprint()
+    assert pipeline.load_run(PRESET, env, run_dir).fingerprint() == fp and len(fp) == 16
+    for field in ("base", "training_rtc", "acnet_trainable", "base24"):
+        leaves, tdef = jax.tree.flatten(getattr(run, field))
+        x = np.array(leaves[-1])
+        x.reshape(-1).view(np.uint8)[0] ^= 1  # one bit of one entry (the lowest mantissa bit, little-endian)
+        flipped = dataclasses.replace(run, **{field: jax.tree.unflatten(tdef, leaves[:-1] + [x])})
+        assert flipped.fingerprint() != fp, field
+    assert dataclasses.replace(run, base24=None).fingerprint() != fp
+    # the same bytes in another shape are another pytree
+    assert pipeline.fingerprint(np.zeros((2, 3), np.float32)) != pipeline.fingerprint(np.zeros((3, 2), np.float32))
+
+
 def test_sweep_files(swept):
     out, rows = swept
     with open(out / "sweep.csv") as f:

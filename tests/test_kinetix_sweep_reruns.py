@@ -60,6 +60,28 @@ def test_sweep_cut_by_its_budget_writes_a_partial_table_then_resumes(piped, tmp_
     assert read_csv(tmp_path / "out" / "sweep.csv") == read_csv(piped["out"] / "sweep.csv")
 
 
+def test_sweep_resumes_only_cells_of_the_same_policies(piped, tmp_path):
+    """Each finished cell carries its policies' fingerprint (stages.json's too); a cell swept with other
+    policies (as on a fresh machine whose retraining did not reproduce them) is swept again, not reused."""
+    run_dir = tmp_path / "run"
+    shutil.copytree(piped["run"], run_dir)
+    (run_dir / "sweep.csv").unlink()
+    (run_dir / "sweep_meta.json").unlink()
+    cells = [json.loads(c) for c in (run_dir / "sweep_cells.jsonl").read_text().splitlines()]
+    fp = json.loads((piped["out"] / "stages.json").read_text())["policies"]["fingerprint"]
+    assert len(cells) == 7 and {c["policies"] for c in cells} == {fp}
+    cells[2]["policies"] = "0123456789abcdef"
+    (run_dir / "sweep_cells.jsonl").write_text("".join(json.dumps(c) + "\n" for c in cells))
+    kp = kinetix.get_preset("tiny", ["sweep_budget_s=1e-9", "env_bench_steps=0"])  # no new cell: only resumes
+    logs = []
+    assert kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)["sweep"] == "partial (1 cells left)"
+    assert any("swept with other policies (fingerprint 0123456789abcdef, this run's " + fp in ln for ln in logs)
+    assert any("resuming: 6 cells" in ln for ln in logs)
+    c2 = (cells[2]["scheme"], cells[2]["e"], cells[2]["d"])
+    assert {(r["scheme"], int(r["e"]), int(r["d"]) if r["scheme"] != "sync" else 0)
+            for r in read_csv(tmp_path / "out" / "sweep.csv")} == {(c["scheme"], c["e"], c["d"]) for c in cells} - {c2}
+
+
 def test_sweep_batched_over_d_equals_one_cell_per_call(piped, tmp_path):
     """The default sweep runs each e = 1 job's d = 0 and 1 in one call vmapped over d; max_delay_batch=1 (one
     unbatched call per cell) gives the same rows: a cell draws the same keys either way."""

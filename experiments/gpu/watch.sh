@@ -9,6 +9,9 @@ new_experts() { (cd runs/kinetix 2>/dev/null && find experts -name '*.npz' -newe
 snap() {
   cp runs/kinetix.log "$out"/kinetix.log 2>/dev/null; tar czf $OUT/kinetix_out.tgz -C "$(dirname "$out")" "$(basename "$out")"
   e=$(new_experts); [ -n "$e" ] && tar czf $OUT/experts.tgz -C runs/kinetix $e
+  # the run dir but its checkpoints and experts (kB: data.json, the finished sweep cells with their policies'
+  # fingerprint): with the experts, what a fresh machine resumes from if this one is taken back (results README)
+  tar czf $OUT/state.tgz -C runs --exclude='*.ckpt' --exclude=kinetix/experts kinetix 2>/dev/null
 }
 while [ ! -f runs/kinetix.rc ] && [ $t -lt $limit ]; do
   sleep 10; t=$((t + 10)); [ $((t % 60)) -eq 0 ] && snap
