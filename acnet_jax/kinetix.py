@@ -437,12 +437,13 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
             raise FileNotFoundError(f"missing {', '.join(map(str, missing))}: run --stage policies first")
         t = time.perf_counter()
         run_obj, info = ks.train_policies(kg, env, get_data, gdir, k_pol, log)
+        fp = run_obj.fingerprint(levels=len(idx))  # the real levels', as trained or loaded
         if missing:
             steps = {n: v["steps_per_level"] for n, v in info.items() if "steps_per_level" in v}
             book.record("policies", time.perf_counter() - t, stage_s={n: v["seconds"] for n, v in info.items()},
                         epoch_s={n: v["history"]["epoch_s"] for n, v in info.items() if "steps_per_level" in v},
                         steps_per_level_per_epoch=steps, params=ks.param_report(run_obj),
-                        fingerprint=run_obj.fingerprint())
+                        fingerprint=fp)
         did["policies"] = "trained" if missing else "resumed"
 
     # ---- sweep
@@ -463,7 +464,7 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
         else:
             # a finished cell holds only for the policies it was swept with: on a fresh machine (cells carried
             # back, policies retrained) it is reused only if training reproduced them bit for bit
-            done, stale, fp = {}, set(), run_obj.fingerprint()
+            done, stale = {}, set()
             if cells_path.exists():
                 for line in cells_path.read_text().splitlines():
                     c = json.loads(line)

@@ -103,11 +103,13 @@ class Run:
     def param_report(self) -> dict:
         return acnet_lib.param_report(self.base, self.acnet_trainable["acnet"])
 
-    def fingerprint(self) -> str:
+    def fingerprint(self, levels: int | None = None) -> str:
         """fingerprint() of everything the sweep deploys: equal on a fresh machine only if training there
-        reproduced these policies bit for bit (then cells swept with them still hold)."""
-        return fingerprint((self.stats, self.base, self.training_rtc, self.acnet_frozen, self.acnet_trainable,
-                            self.base24))
+        reproduced these policies bit for bit (then cells swept with them still hold). levels: only the first
+        `levels` entries of each leaf's leading axis count (Kinetix stacks its levels there, padded to the
+        device count; the checkpoints hold no padding)."""
+        tree = (self.stats, self.base, self.training_rtc, self.acnet_frozen, self.acnet_trainable, self.base24)
+        return fingerprint(tree if levels is None else jax.tree.map(lambda x: x[:levels], tree))
 
 
 STAGES = ("base24", "base", "training_rtc", "acnet")

@@ -73,6 +73,13 @@ def test_run_fingerprint_names_its_exact_policies(trained):
         flipped = dataclasses.replace(run, **{field: jax.tree.unflatten(tdef, leaves[:-1] + [x])})
         assert flipped.fingerprint() != fp, field
     assert dataclasses.replace(run, base24=None).fingerprint() != fp
+    # levels=L counts only the first L entries of the leading (Kinetix: level) axis, not the device padding
+    def stacked(pad):  # the run as one "level", plus a padding entry
+        fields = ("stats", "base", "training_rtc", "acnet_frozen", "acnet_trainable", "base24")
+        return dataclasses.replace(run, **{f: jax.tree.map(lambda x: np.stack([x, pad(x)]), getattr(run, f))
+                                           for f in fields})
+    two, other = stacked(lambda x: x), stacked(np.zeros_like)
+    assert two.fingerprint(levels=1) == other.fingerprint(levels=1) and two.fingerprint() != other.fingerprint()
     # the same bytes in another shape are another pytree
     assert pipeline.fingerprint(np.zeros((2, 3), np.float32)) != pipeline.fingerprint(np.zeros((3, 2), np.float32))
 
