@@ -86,7 +86,9 @@ def _storable(arr: np.ndarray) -> np.ndarray:
     return arr.view(f"u{arr.dtype.itemsize}") if arr.dtype.kind == "V" else arr
 
 
-def _digest(arrays: dict) -> str:
+def digest(arrays: dict) -> str:
+    """sha256 over named arrays: names, dtypes, shapes and exact bytes (a checkpoint's integrity check, and
+    pipeline.fingerprint's)."""
     h = hashlib.sha256()
     for name in sorted(arrays):
         arr = arrays[name]
@@ -118,7 +120,7 @@ def save(path, params, config: dict, norm_stats: dict | None = None, extra: dict
         "has_norm_stats": norm_stats is not None,
         "arrays": [{"key": k, "shape": list(a.shape), "dtype": a.dtype.name} for k, a in sorted(arrays.items())],
         "empty_dicts": empty,
-        "sha256": _digest(arrays),
+        "sha256": digest(arrays),
     }
     try:
         meta_bytes = json.dumps(meta, sort_keys=True).encode("utf-8")
@@ -208,7 +210,7 @@ def load(path, expected_config: dict | None = None):
                 f"array {key!r} in {path} is {arr.dtype}{list(arr.shape)}, metadata says {spec['dtype']}{spec['shape']}"
             )
         arrays[key] = arr
-    if _digest(arrays) != meta.get("sha256"):
+    if digest(arrays) != meta.get("sha256"):
         raise CheckpointError(f"checksum mismatch in {path}: array data is corrupt")
 
     config = meta["config"]

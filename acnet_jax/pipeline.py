@@ -7,7 +7,6 @@ JSON (losses, timings, parameter counts) is.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import pathlib
@@ -59,13 +58,10 @@ def provenance() -> dict:
 
 
 def fingerprint(tree) -> str:
-    """A short hash of a pytree's structure, shapes, dtypes and exact bytes (any one changed bit changes it)."""
-    h = hashlib.sha256(str(jax.tree.structure(tree)).encode())
-    for x in jax.tree.leaves(jax.device_get(tree)):
-        x = np.ascontiguousarray(x)
-        h.update(f"{x.dtype}{x.shape}".encode())
-        h.update(x.tobytes())
-    return h.hexdigest()[:16]
+    """checkpoint.digest of a pytree's leaves, named by their paths, cut to 16 hex digits: any one changed
+    bit, dtype, shape or key changes it."""
+    leaves = jax.tree_util.tree_flatten_with_path(jax.device_get(tree))[0]
+    return checkpoint.digest({jax.tree_util.keystr(k): np.asarray(x) for k, x in leaves})[:16]
 
 
 def _opt_to_dict(s: optim.AdamState) -> dict:
