@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# GPU: are the policies bit-identical when trained twice, in two processes, on one GPU? The Kinetix sweep
+# resumes a cell only if the policies' fingerprint matches (results README, "When the machine is taken back");
+# if two processes on one GPU disagree, a fresh machine will too, and resuming there never saves anything.
+#   carry [".whl", "runs/ptest"]   runs/ptest/experts: a tiny run's experts (e.g. from a CPU `--preset tiny` run)
+#   bash experiments/gpu/determinism.sh      -> $OUT/determinism/{run1,run2}/stages.json, verdict.txt
+# Each process collects the data again from the same experts, so the data stage is compared too (obs_mean).
+source experiments/gpu/setup.sh
+[ -d runs/ptest/experts ] || { echo "runs/ptest/experts is missing: carry a tiny run's experts there"; exit 1; }
+mkdir -p $OUT/determinism
+for i in 1 2; do
+  rm -rf runs/ptest_$i && mkdir -p runs/ptest_$i && cp -r runs/ptest/experts runs/ptest_$i/
+  t=$SECONDS
+  python3 -m acnet_jax.kinetix --preset ${DET_PRESET:-tiny} --run-dir runs/ptest_$i --out $OUT/determinism/run$i \
+    --stage data,policies > $OUT/determinism/run$i.log 2>&1 || { echo "run $i failed"; tail -20 $OUT/determinism/run$i.log; exit 1; }
+  echo "run $i: $((SECONDS - t)) s"; cp runs/ptest_$i/data.json $OUT/determinism/run$i/
+done
+python3 - <<'EOF' | tee $OUT/determinism/verdict.txt
+import json, os
+d = os.environ["OUT"] + "/determinism"
+st = [json.load(open(f"{d}/run{i}/stages.json")) for i in (1, 2)]
+fp = [s["policies"]["fingerprint"] for s in st]
+dat = [json.load(open(f"{d}/run{i}/data.json")) for i in (1, 2)]
+same_data = dat[0]["report"]["obs_mean"] == dat[1]["report"]["obs_mean"]
+print(f"device {st[0]['policies']['device']}, commit {st[0]['policies']['commit']}")
+print(f"data obs_mean identical: {same_data}")
+print(f"policies fingerprint: run1 {fp[0]}, run2 {fp[1]} -> {'IDENTICAL' if fp[0] == fp[1] else 'DIFFERENT'}")
+EOF
