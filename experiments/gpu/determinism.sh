@@ -5,14 +5,16 @@
 #   carry [".whl", "runs/ptest"]   runs/ptest/experts: a tiny run's experts (e.g. from a CPU `--preset tiny` run)
 #   bash experiments/gpu/determinism.sh      -> $OUT/determinism/{run1,run2}/stages.json, verdict.txt
 # Each process collects the data again from the same experts, so the data stage is compared too (obs_mean).
+# Run 1 fills a fresh XLA cache that run 2 then compiles from, as in the recipe (the fresh machine unpacks the
+# cache the lost one brought back), so both run the same programs, autotuning choices included.
 source experiments/gpu/setup.sh
 [ -d runs/ptest/experts ] || { echo "runs/ptest/experts is missing: carry a tiny run's experts there"; exit 1; }
-mkdir -p $OUT/determinism
+mkdir -p $OUT/determinism; rm -rf runs/xla_cache_det
 for i in 1 2; do
   rm -rf runs/ptest_$i && mkdir -p runs/ptest_$i && cp -r runs/ptest/experts runs/ptest_$i/
   t=$SECONDS
   python3 -m acnet_jax.kinetix --preset ${DET_PRESET:-tiny} --run-dir runs/ptest_$i --out $OUT/determinism/run$i \
-    --stage data,policies > $OUT/determinism/run$i.log 2>&1 || { echo "run $i failed"; tail -20 $OUT/determinism/run$i.log; exit 1; }
+    --stage data,policies --xla-cache runs/xla_cache_det > $OUT/determinism/run$i.log 2>&1 || { echo "run $i failed"; tail -20 $OUT/determinism/run$i.log; exit 1; }
   echo "run $i: $((SECONDS - t)) s"; cp runs/ptest_$i/data.json $OUT/determinism/run$i/
 done
 python3 - <<'EOF' | tee $OUT/determinism/verdict.txt
