@@ -9,14 +9,25 @@
 # cache the lost one brought back), so both run the same programs, autotuning choices included.
 source experiments/gpu/setup.sh
 [ -d runs/ptest/experts ] || { echo "runs/ptest/experts is missing: carry a tiny run's experts there"; exit 1; }
-mkdir -p $OUT/determinism; rm -rf runs/xla_cache_det
-for i in 1 2; do
+# DET_PARALLEL=1 runs the two at once (about half the wall time, for a call with little budget left), each
+# with its own empty cache and 40% of the GPU's memory: a stricter test, since each autotunes on its own.
+mkdir -p $OUT/determinism; rm -rf runs/xla_cache_det*
+one() {  # one process: run i, compiling through cache dir $2
+  local i=$1 t=$SECONDS
   rm -rf runs/ptest_$i && mkdir -p runs/ptest_$i && cp -r runs/ptest/experts runs/ptest_$i/
-  t=$SECONDS
   python3 -m acnet_jax.kinetix --preset ${DET_PRESET:-tiny} --run-dir runs/ptest_$i --out $OUT/determinism/run$i \
-    --stage data,policies --xla-cache runs/xla_cache_det > $OUT/determinism/run$i.log 2>&1 || { echo "run $i failed"; tail -20 $OUT/determinism/run$i.log; exit 1; }
+    --stage data,policies --xla-cache $2 > $OUT/determinism/run$i.log 2>&1 \
+    || { echo "run $i failed"; tail -20 $OUT/determinism/run$i.log; return 1; }
   echo "run $i: $((SECONDS - t)) s"; cp runs/ptest_$i/data.json $OUT/determinism/run$i/
-done
+}
+if [ "${DET_PARALLEL:-0}" = 1 ]; then
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=0.4
+  one 1 runs/xla_cache_det1 & p1=$!; one 2 runs/xla_cache_det2 & p2=$!
+  wait $p1 && wait $p2 || exit 1
+else
+  one 1 runs/xla_cache_det && one 2 runs/xla_cache_det || exit 1
+fi
+echo "parallel: ${DET_PARALLEL:-0}" > $OUT/determinism/mode.txt
 python3 - <<'EOF' | tee $OUT/determinism/verdict.txt
 import json, os
 d = os.environ["OUT"] + "/determinism"
