@@ -23,11 +23,10 @@ one() {  # one process: run i, compiling through cache dir $2
 if [ "${DET_PARALLEL:-0}" = 1 ]; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.4
   one 1 runs/xla_cache_det1 & p1=$!; one 2 runs/xla_cache_det2 & p2=$!
-  wait $p1 && wait $p2 || exit 1
+  wait $p1; r1=$?; wait $p2 && [ $r1 = 0 ] || exit 1  # both waited for, whichever fails
 else
   one 1 runs/xla_cache_det && one 2 runs/xla_cache_det || exit 1
 fi
-echo "parallel: ${DET_PARALLEL:-0}" > $OUT/determinism/mode.txt
 python3 - <<'EOF' | tee $OUT/determinism/verdict.txt
 import json, os
 d = os.environ["OUT"] + "/determinism"
@@ -35,7 +34,8 @@ st = [json.load(open(f"{d}/run{i}/stages.json")) for i in (1, 2)]
 fp = [s["policies"]["fingerprint"] for s in st]
 dat = [json.load(open(f"{d}/run{i}/data.json")) for i in (1, 2)]
 same_data = dat[0]["report"]["obs_mean"] == dat[1]["report"]["obs_mean"]
-print(f"device {st[0]['policies']['device']}, commit {st[0]['policies']['commit']}")
+print(f"device {st[0]['policies']['device']}, commit {st[0]['policies']['commit']}, "
+      f"DET_PARALLEL={os.environ.get('DET_PARALLEL', '0')}")
 print(f"data obs_mean identical: {same_data}")
 print(f"policies fingerprint: run1 {fp[0]}, run2 {fp[1]} -> {'IDENTICAL' if fp[0] == fp[1] else 'DIFFERENT'}")
 EOF
