@@ -190,9 +190,9 @@ def _branch_ids(kp: KinetixPreset, bnames: dict, s: str) -> tuple[int, int]:
 
 
 def _trace_id(kp: KinetixPreset, bnames: dict, s: str) -> tuple:
-    """What a trace depends on but (e, d, n): the params (sync deploys naive's; naive_base24 has its own, on
-    naive's branch) and the scheme and first-chunk branches."""
-    return ("naive" if s == "sync" else s, *_branch_ids(kp, bnames, s))
+    """What a trace depends on but (e, d, n): the policy deployed (pipeline.policy_of) and the scheme and
+    first-chunk branches. Sync and naive share all three, so sync's d = 0 cells reuse naive's traces."""
+    return (pipeline.policy_of(s), *_branch_ids(kp, bnames, s))
 
 
 def plan_calls(kp: KinetixPreset, cells) -> list[Call]:

@@ -72,6 +72,14 @@ def _opt_from_dict(d: dict) -> optim.AdamState:
     return optim.AdamState(step=d["step"], mu=d["mu"], nu=d["nu"])
 
 
+def policy_of(scheme: str) -> str:
+    """The Run field whose policy `scheme` deploys: naive, sync, rtc, rtc_hard and BID share the base (32 epochs),
+    acnet* the frozen base with the adapter, naive_base24 the epoch-24 base."""
+    if scheme.startswith("acnet"):
+        return "acnet"
+    return {"training_rtc": "training_rtc", "naive_base24": "base24"}.get(scheme, "base")
+
+
 @dataclasses.dataclass
 class Run:
     """What the sweep needs: configs, normalisation and the policies of every scheme."""
@@ -85,16 +93,13 @@ class Run:
     base24: dict | None = None   # the epoch-24 base (scheme naive_base24); None where a caller has no use for it
 
     def scheme_params(self, scheme: str) -> dict:
-        if scheme.startswith("acnet"):
+        src = policy_of(scheme)
+        if src == "acnet":
             policy = acnet_lib.merge(self.acnet_frozen, {"pool": self.acnet_trainable["pool"]})
             return {"policy": policy, "acnet": self.acnet_trainable["acnet"]}
-        if scheme == "training_rtc":
-            return {"policy": self.training_rtc}
-        if scheme == "naive_base24":
-            if self.base24 is None:
-                raise ValueError("scheme 'naive_base24' needs the epoch-24 base: this Run was built without base24")
-            return {"policy": self.base24}
-        return {"policy": self.base}
+        if src == "base24" and self.base24 is None:
+            raise ValueError("scheme 'naive_base24' needs the epoch-24 base: this Run was built without base24")
+        return {"policy": getattr(self, src)}
 
     def param_report(self) -> dict:
         return acnet_lib.param_report(self.base, self.acnet_trainable["acnet"])

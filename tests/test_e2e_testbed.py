@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from acnet_jax import checkpoint, pipeline, presets, sweep
+from acnet_jax import checkpoint, pipeline, presets, schemes, sweep
 from acnet_jax.config import TrainConfig
 from envs.registry import scripted_demos
 
@@ -58,6 +58,20 @@ def test_loaded_run_holds_the_epoch24_base(trained):
     assert not all(np.array_equal(g, b) for g, b in zip(jax.tree.leaves(got), jax.tree.leaves(run.base)))
     with pytest.raises(ValueError, match="naive_base24.*without base24"):
         dataclasses.replace(run, base24=None).scheme_params("naive_base24")
+
+
+def test_each_scheme_deploys_the_policy_policy_of_names(trained):
+    """scheme_params and the sweep's trace reuse (kinetix_sweep._trace_id) read one map: sync and BID deploy the
+    32-epoch base as naive does, ACNet+RTC the adapter as ACNet does."""
+    env, run_dir, _ = trained
+    run = pipeline.load_run(PRESET, env, run_dir)
+    want = {"sync": "base", "naive": "base", "rtc": "base", "rtc_hard": "base", "bid": "base",
+            "training_rtc": "training_rtc", "acnet": "acnet", "acnet_rtc": "acnet", "naive_base24": "base24"}
+    assert {s: pipeline.policy_of(s) for s in schemes.SCHEMES} == want
+    for s, src in want.items():
+        got = run.scheme_params(s)["policy"]
+        ref = run.scheme_params("acnet")["policy"] if src == "acnet" else getattr(run, src)
+        assert all(np.array_equal(g, r) for g, r in zip(jax.tree.leaves(got), jax.tree.leaves(ref))), s
 
 
 def test_run_fingerprint_names_its_exact_policies(trained):
