@@ -1,0 +1,63 @@
+"""Did a rerun reproduce a sweep? Two sweep.csv files (acnet_jax.sweep.COLUMNS) of the same tasks, compared on
+the headline cells (e = max(1, d)) both hold: per scheme, the average success over d > 0 in each run, their
+difference, and the difference that evaluation noise alone explains (2 x its standard error, from the cells'
+success_se). A difference well past that comes from training (experts, data, policies), not from the episodes.
+
+    python experiments/compare_reruns.py A/sweep.csv B/sweep.csv --names s10 s15 --out compare.md
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import pathlib
+
+
+def headline(path) -> dict:
+    """{(scheme, task, d): (success, success_se)} of the e = max(1, d) rows."""
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return {(r["scheme"], r["task"], int(r["d"])): (float(r["success"]), float(r["success_se"]))
+            for r in rows if int(r["e"]) == max(1, int(r["d"]))}
+
+
+def compare(a: dict, b: dict) -> list[dict]:
+    """Per scheme over the d > 0 cells both runs hold (a scheme with none in common is left out): the two
+    averages, their difference b - a and its evaluation-noise standard error (independent cells)."""
+    out = []
+    for s in dict.fromkeys(k[0] for k in a):
+        keys = sorted(k for k in a if k[0] == s and k[2] > 0 and k in b)
+        if not keys:
+            continue
+        n = len(keys)
+        ma, mb = (sum(x[k][0] for k in keys) / n for x in (a, b))
+        se = math.sqrt(sum(a[k][1] ** 2 + b[k][1] ** 2 for k in keys)) / n
+        out.append({"scheme": s, "cells": n, "a": ma, "b": mb, "diff": mb - ma, "se": se})
+    return out
+
+
+def table_md(rows: list[dict], names=("A", "B")) -> str:
+    lines = [f"| Scheme | cells | {names[0]} | {names[1]} | {names[1]} - {names[0]} | 2 x eval SE |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {r['scheme']} | {r['cells']} | {r['a']:.3f} | {r['b']:.3f} | {r['diff']:+.3f} | {2 * r['se']:.3f} |"
+              for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("a"), ap.add_argument("b")
+    ap.add_argument("--names", nargs=2, default=("A", "B"))
+    ap.add_argument("--out", help="also write the table here")
+    args = ap.parse_args(argv)
+    a, b = headline(args.a), headline(args.b)
+    if not {k[1] for k in a} & {k[1] for k in b}:
+        raise SystemExit(f"{args.a} and {args.b} share no task: nothing to compare")
+    md = table_md(compare(a, b), args.names)
+    print(md, end="")
+    if args.out:
+        pathlib.Path(args.out).write_text(md)
+
+
+if __name__ == "__main__":
+    main()

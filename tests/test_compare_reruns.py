@@ -1,0 +1,39 @@
+"""experiments/compare_reruns.py: averages over the shared headline cells, and the noise bar of their difference."""
+import csv
+import math
+
+import pytest
+
+from acnet_jax import sweep
+from experiments import compare_reruns
+
+
+def _write(path, cells):
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=sweep.COLUMNS)
+        w.writeheader()
+        for task, scheme, d, e, succ, se in cells:
+            w.writerow({"benchmark": "t", "task": task, "scheme": scheme, "d": d, "e": e, "H": 8, "episodes": 100,
+                        "success": succ, "success_se": se, "jerk": 0, "handoff_jump": 0, "mean_length": 1})
+
+
+def test_compare_uses_shared_headline_cells_only(tmp_path):
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    _write(a, [("x", "naive", 0, 1, 0.9, 0.01), ("x", "naive", 1, 1, 0.8, 0.03), ("x", "naive", 2, 2, 0.6, 0.04),
+               ("x", "naive", 2, 3, 0.1, 0.01),   # e != max(1, d): not a headline cell
+               ("x", "acnet", 1, 1, 0.7, 0.02)])  # b has no acnet: left out
+    _write(b, [("x", "naive", 0, 1, 0.2, 0.01), ("x", "naive", 1, 1, 0.7, 0.03), ("x", "naive", 2, 2, 0.4, 0.04),
+               ("y", "naive", 1, 1, 0.0, 0.01)])  # task y only in b: not shared
+    (row,) = compare_reruns.compare(compare_reruns.headline(a), compare_reruns.headline(b))
+    assert row["scheme"] == "naive" and row["cells"] == 2
+    assert row["a"] == pytest.approx(0.7) and row["b"] == pytest.approx(0.55) and row["diff"] == pytest.approx(-0.15)
+    assert row["se"] == pytest.approx(math.sqrt(2 * 0.03**2 + 2 * 0.04**2) / 2)
+    assert "| naive | 2 | 0.700 | 0.550 | -0.150 | 0.071 |" in compare_reruns.table_md([row])
+
+
+def test_no_shared_task_is_an_error(tmp_path):
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    _write(a, [("x", "naive", 1, 1, 0.8, 0.03)])
+    _write(b, [("y", "naive", 1, 1, 0.8, 0.03)])
+    with pytest.raises(SystemExit, match="share no task"):
+        compare_reruns.main([str(a), str(b)])
