@@ -31,6 +31,20 @@ def test_compare_uses_shared_headline_cells_only(tmp_path):
     assert "| naive | 2 | 0.700 | 0.550 | -0.150 | 0.071 |" in compare_reruns.table_md([row])
 
 
+def test_gains_over_a_scheme_pair_cells(tmp_path):
+    """--vs naive: each cell minus naive's at the same (task, d); cells naive lacks and naive itself drop out."""
+    p = tmp_path / "a.csv"
+    _write(p, [("x", "naive", 1, 1, 0.5, 0.03), ("x", "rtc", 1, 1, 0.8, 0.04), ("x", "rtc", 2, 2, 0.9, 0.01)])
+    g = compare_reruns.gains(compare_reruns.headline(p), "naive")
+    assert list(g) == [("rtc", "x", 1)]
+    assert g[("rtc", "x", 1)] == pytest.approx((0.3, 0.05))
+    out = tmp_path / "t.md"
+    compare_reruns.main([str(p), str(p), "--vs", "naive", "--out", str(out)])
+    assert "| rtc | 1 | 0.300 | 0.300 | +0.000 | 0.141 |" in out.read_text() and "gain over naive" in out.read_text()
+    with pytest.raises(SystemExit, match="--vs bid: .* no headline cell"):
+        compare_reruns.main([str(p), str(p), "--vs", "bid"])
+
+
 def test_no_shared_task_is_an_error(tmp_path):
     a, b = tmp_path / "a.csv", tmp_path / "b.csv"
     _write(a, [("x", "naive", 1, 1, 0.8, 0.03)])
