@@ -1,5 +1,5 @@
 """Did a rerun reproduce a sweep? Two sweep.csv files (acnet_jax.sweep.COLUMNS) of the same tasks, compared on
-the headline cells (e = max(1, d)) both hold: per scheme, the average success over d > 0 in each run, their
+the headline cells (`headline`) both hold: per scheme, the average success over d > 0 in each run, their
 difference, and the difference that evaluation noise alone explains (2 x its standard error, from the cells'
 success_se). A difference well past that comes from training (experts, data, policies), not from the episodes.
 With --vs naive, each scheme's gain over naive (per cell) is compared instead: does the ranking survive a rerun?
@@ -15,11 +15,15 @@ import pathlib
 
 
 def headline(path) -> dict:
-    """{(scheme, task, d): (success, success_se)} of the e = max(1, d) rows."""
+    """{(scheme, task, d): (success, success_se)} of the headline rows: e = max(1, d) where a sweep has several
+    e per (scheme, task, d) (Kinetix's grid), else its one e (the testbed's fixed e)."""
     with open(path) as f:
         rows = list(csv.DictReader(f))
-    return {(r["scheme"], r["task"], int(r["d"])): (float(r["success"]), float(r["success_se"]))
-            for r in rows if int(r["e"]) == max(1, int(r["d"]))}
+    by: dict = {}
+    for r in rows:
+        by.setdefault((r["scheme"], r["task"], int(r["d"])), []).append(r)
+    return {k: (float(r["success"]), float(r["success_se"])) for k, rs in by.items() for r in rs
+            if len(rs) == 1 or int(r["e"]) == max(1, k[2])}
 
 
 def gains(h: dict, vs: str) -> dict:

@@ -45,6 +45,13 @@ def test_gains_over_a_scheme_pair_cells(tmp_path):
         compare_reruns.main([str(p), str(p), "--vs", "bid"])
 
 
+def test_a_sweep_with_one_e_per_cell_keeps_it(tmp_path):
+    """The testbed sweeps one fixed e: all its rows are headline cells."""
+    p = tmp_path / "a.csv"
+    _write(p, [("x", "naive", d, 4, 0.5, 0.01) for d in range(4)])
+    assert sorted(compare_reruns.headline(p)) == [("naive", "x", d) for d in range(4)]
+
+
 def test_no_shared_task_is_an_error(tmp_path):
     a, b = tmp_path / "a.csv", tmp_path / "b.csv"
     _write(a, [("x", "naive", 1, 1, 0.8, 0.03)])
