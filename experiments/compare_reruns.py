@@ -18,7 +18,11 @@ def headline(path) -> dict:
     """{(scheme, task, d): (success, success_se)} of the headline rows: e = max(1, d) where a sweep has several
     e per (scheme, task, d) (Kinetix's grid), else its one e (the testbed's fixed e)."""
     with open(path) as f:
-        rows = list(csv.DictReader(f))
+        reader = csv.DictReader(f)
+        lack = [c for c in ("task", "scheme", "d", "e", "success", "success_se") if c not in (reader.fieldnames or ())]
+        if lack:
+            raise SystemExit(f"{path}: not a sweep.csv (no column {', '.join(lack)})")
+        rows = list(reader)
     by: dict = {}
     for r in rows:
         by.setdefault((r["scheme"], r["task"], int(r["d"])), []).append(r)
@@ -50,8 +54,8 @@ def compare(a: dict, b: dict) -> list[dict]:
 
 def table_md(rows: list[dict], names=("A", "B"), vs: str | None = None) -> str:
     what = f"gain over {vs}" if vs else "success"
-    lines = [f"| Scheme ({what}, avg d > 0) | cells | {names[0]} | {names[1]} | {names[1]} - {names[0]} | 2 x eval SE |",
-             "|---|---|---|---|---|---|"]
+    a, b = names
+    lines = [f"| Scheme ({what}, avg d > 0) | cells | {a} | {b} | {b} - {a} | 2 x eval SE |", "|---|---|---|---|---|---|"]
     lines += [f"| {r['scheme']} | {r['cells']} | {r['a']:.3f} | {r['b']:.3f} | {r['diff']:+.3f} | {2 * r['se']:.3f} |"
               for r in rows]
     return "\n".join(lines) + "\n"

@@ -58,3 +58,10 @@ def test_no_shared_task_is_an_error(tmp_path):
     _write(b, [("y", "naive", 1, 1, 0.8, 0.03)])
     with pytest.raises(SystemExit, match="share no task"):
         compare_reruns.main([str(a), str(b)])
+
+
+def test_a_file_that_is_no_sweep_csv_is_named(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("task,scheme,d\nx,naive,1\n")
+    with pytest.raises(SystemExit, match="bad.csv: not a sweep.csv .*e, success, success_se"):
+        compare_reruns.headline(bad)
