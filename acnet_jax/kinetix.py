@@ -136,13 +136,6 @@ def _read_csv(path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def _read_sweep_csv(path) -> list[dict]:
-    ints, strs = {"d", "e", "H", "episodes"}, {"benchmark", "task", "scheme"}
-    with open(path) as f:
-        return [{k: (v if k in strs else int(v) if k in ints else float(v)) for k, v in r.items()}
-                for r in csv.DictReader(f)]
-
-
 def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, solve: dict | None, missing=()) -> str:
     """Paper Table I layout: level-mean success per d at e = max(1, d), avg over d > 0, trained share.
 
@@ -268,7 +261,7 @@ def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
         pct = pct or meta["pct"]
         if meta["pct"] != pct:
             raise ValueError(f"{g}: trainable % {meta['pct']} differ from another group's {pct}")
-        g_rows = _read_sweep_csv(g / "sweep.csv")
+        g_rows = sweep.read_csv(g / "sweep.csv")
         if take is not None:
             absent = sorted(set(take) - {r["task"] for r in g_rows})
             if absent:
@@ -458,7 +451,7 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
 
         if csv_path.exists():
             _check_json_config(meta_path, cfg)
-            rows, missing = _read_sweep_csv(csv_path), []
+            rows, missing = sweep.read_csv(csv_path), []
             (out / "sweep_meta.json").write_text(meta_path.read_text())
             did["sweep"] = "resumed"
         else:

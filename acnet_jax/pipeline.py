@@ -73,8 +73,9 @@ def _opt_from_dict(d: dict) -> optim.AdamState:
 
 
 def policy_of(scheme: str) -> str:
-    """The Run field whose policy `scheme` deploys: naive, sync, rtc, rtc_hard and BID share the base (32 epochs),
-    acnet* the frozen base with the adapter, naive_base24 the epoch-24 base."""
+    """Which of the Run's policies `scheme` deploys, by field name: naive, sync, rtc, rtc_hard and BID share `base`
+    (32 epochs), naive_base24 is `base24`, training_rtc its own; "acnet" (acnet, acnet_rtc) stands for
+    acnet_frozen with the trained pool and adapter."""
     if scheme.startswith("acnet"):
         return "acnet"
     return {"training_rtc": "training_rtc", "naive_base24": "base24"}.get(scheme, "base")

@@ -30,6 +30,18 @@ def cell_row(p, task, scheme, d, e, tr) -> dict:
             "mean_length": float(np.mean(tr.length))}
 
 
+def read_csv(path) -> list[dict]:
+    """A sweep.csv's rows, typed as cell_row writes them; a file lacking the columns that name and score a cell
+    is refused by name."""
+    ints, strs = {"d", "e", "H", "episodes"}, {"benchmark", "task", "scheme"}
+    with open(path) as f:
+        reader = csv.DictReader(f)
+        lack = [c for c in ("task", "scheme", "d", "e", "success", "success_se") if c not in (reader.fieldnames or ())]
+        if lack:
+            raise ValueError(f"{path}: not a sweep.csv (no column {', '.join(lack)})")
+        return [{k: (v if k in strs else int(v) if k in ints else float(v)) for k, v in r.items()} for r in reader]
+
+
 def write_csv(rows, path) -> None:
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=COLUMNS)

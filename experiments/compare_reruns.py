@@ -9,25 +9,24 @@ With --vs naive, each scheme's gain over naive (per cell) is compared instead: d
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import pathlib
+
+from acnet_jax import sweep
 
 
 def headline(path) -> dict:
     """{(scheme, task, d): (success, success_se)} of the headline rows: e = max(1, d) where a sweep has several
     e per (scheme, task, d) (Kinetix's grid), else its one e (the testbed's fixed e)."""
-    with open(path) as f:
-        reader = csv.DictReader(f)
-        lack = [c for c in ("task", "scheme", "d", "e", "success", "success_se") if c not in (reader.fieldnames or ())]
-        if lack:
-            raise SystemExit(f"{path}: not a sweep.csv (no column {', '.join(lack)})")
-        rows = list(reader)
+    try:
+        rows = sweep.read_csv(path)
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
     by: dict = {}
     for r in rows:
-        by.setdefault((r["scheme"], r["task"], int(r["d"])), []).append(r)
-    return {k: (float(r["success"]), float(r["success_se"])) for k, rs in by.items() for r in rs
-            if len(rs) == 1 or int(r["e"]) == max(1, k[2])}
+        by.setdefault((r["scheme"], r["task"], r["d"]), []).append(r)
+    return {k: (r["success"], r["success_se"]) for k, rs in by.items() for r in rs
+            if len(rs) == 1 or r["e"] == max(1, k[2])}
 
 
 def gains(h: dict, vs: str) -> dict:
