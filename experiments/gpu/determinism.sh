@@ -4,6 +4,8 @@
 # if two processes on one GPU disagree, a fresh machine will too, and resuming there never saves anything.
 #   carry [".whl", "runs/ptest"]   runs/ptest/experts: a tiny run's experts (e.g. from a CPU `--preset tiny` run)
 #   bash experiments/gpu/determinism.sh      -> $OUT/determinism/{run1,run2}/stages.json, verdict.txt
+# XLA_FLAGS=--xla_gpu_deterministic_ops=true (passed through, printed in the verdict) asks whether XLA's
+# deterministic mode, which also turns autotuning off, makes the two agree where the default does not.
 # Each process collects the data again from the same experts, so the data stage is compared too (obs_mean).
 # Run 1 fills a fresh XLA cache that run 2 then compiles from, as in the recipe (the fresh machine unpacks the
 # cache the lost one brought back), so both run the same programs, autotuning choices included.
@@ -35,7 +37,7 @@ fp = [s["policies"]["fingerprint"] for s in st]
 dat = [json.load(open(f"{d}/run{i}/data.json")) for i in (1, 2)]
 same_data = dat[0]["report"]["obs_mean"] == dat[1]["report"]["obs_mean"]
 print(f"device {st[0]['policies']['device']}, commit {st[0]['policies']['commit']}, "
-      f"DET_PARALLEL={os.environ.get('DET_PARALLEL', '0')}")
+      f"DET_PARALLEL={os.environ.get('DET_PARALLEL', '0')}, XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
 print(f"data obs_mean identical: {same_data}")
 print(f"policies fingerprint: run1 {fp[0]}, run2 {fp[1]} -> {'IDENTICAL' if fp[0] == fp[1] else 'DIFFERENT'}")
 EOF
