@@ -1,8 +1,8 @@
 """Session setup for `make test` (pytest -n 2 --dist loadfile on 2 cores). None of it changes what a test
 checks; it cuts the suite's CPU time and keeps both workers busy (measured on 2 cores: 15.0 -> 9.0 min).
-Machines differ: on session 18's 2 cores the suite took 14.4 and 12.4 min. In the 12.4-min run the workers were
-busy 12.2 and 11.8 min: the pipeline file's worker is the critical path (piped 8.6 min, the level-group test 3.2),
-so a shorter suite needs less Kinetix compiling, not a better split.
+Machines differ: on session 18's 2 cores the suite took 14.4, 12.4 and (fresh-clone CI) 14.9 min. In the
+12.4-min run the workers were busy 12.2 and 11.8 min (piped 8.6 min and the level-group test 3.2 on one), so a
+shorter suite needs less Kinetix compiling, not a better split.
 
 - Run order: the slowest files first, in this order (xdist's default, files by test count, is turned off).
   The Kinetix pipeline file (the shared `piped` run of tests/kinetix_run.py, then the level-group test) is
