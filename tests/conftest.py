@@ -1,13 +1,16 @@
-"""Session setup for `make test` (pytest -n 2 --dist loadfile on 2 cores). None of it changes what a test
-checks; it cuts the suite's CPU time and keeps both workers busy (measured on 2 cores: 15.0 -> 9.0 min).
-Machines differ: on session 18's 2 cores the suite took 14.4, 12.4 and (fresh-clone CI) 14.9 min. In the
-12.4-min run the workers were busy 12.2 and 11.8 min (piped 8.6 min and the level-group test 3.2 on one), so a
-shorter suite needs less Kinetix compiling, not a better split.
+"""Session setup for `make test` (pytest -n 2 --dist loadfile on 2 cores): it cuts the suite's CPU time and keeps
+both workers busy (measured on 2 cores: 15.0 -> 9.0 min). Machines differ: on session 18's 2 cores the suite
+took 12.4-15.2 min, the workers equally busy, so a shorter suite needed less Kinetix compiling, not a better
+split. Session 19's 2 devices (below) and fewer duplicate Kinetix programs: 14.6 -> 12.2 min on its 2 cores.
 
 - Run order: the slowest files first, in this order (xdist's default, files by test count, is turned off).
   The Kinetix pipeline file (the shared `piped` run of tests/kinetix_run.py, then the level-group test) is
   the longest and goes to one worker; the other takes the rest and, last, tests/test_kinetix_sweep_reruns.py,
   which reuses the same run (made once per test run, on whichever worker asks first).
+- Devices: 2 CPU devices per process (XLA's host device count), so the Kinetix stages shard their level axis
+  as on a multi-GPU machine (nothing else tested does), and a one-level group is padded to the pipeline
+  run's two levels: the same programs, so the level-group test loads them from the cache (below) and must
+  reproduce the run's level bit for bit. Code that is not sharded runs on device 0, as before.
 - Threads: each xdist worker runs XLA's CPU executables on cores // workers threads (PJRT_NPROC: 1 on 2
   cores): the workers are the parallelism. Two workers' default pools (a thread per core each) oversubscribe
   the cores, and small Kinetix programs run faster on one thread anyway (env-only stepping: 11.9 s on one
@@ -19,7 +22,8 @@ shorter suite needs less Kinetix compiling, not a better split.
   executable the first compile produced: the same results as a fresh compile.
 - GC: tracing a Kinetix program allocates millions of short-lived objects, and Python's default thresholds
   collect every 700 net allocations (tracing + lowering the env-only program: 8.1 s default, 5.8 s raised).
-Set PJRT_NPROC or JAX_COMPILATION_CACHE_DIR yourself to override the second and third.
+Set the device count in XLA_FLAGS, PJRT_NPROC or JAX_COMPILATION_CACHE_DIR yourself to override the second,
+third and fourth.
 """
 import gc
 import os
@@ -34,6 +38,8 @@ LAST = ("test_kinetix_sweep_reruns.py",)  # waits for the pipeline run when on t
 _CACHE_ENV = "ACNET_TEST_XLA_CACHE"  # the run's cache dir, made by the controller, inherited by the workers
 
 # Before JAX makes its CPU client (the first computation, after this file is imported).
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 _workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 if _workers > 1:
     os.environ.setdefault("PJRT_NPROC", str(max(1, len(os.sched_getaffinity(0)) // _workers)))

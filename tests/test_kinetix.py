@@ -1,4 +1,5 @@
-"""Kinetix env wrapper (envs/kinetix.py) and PPO (acnet_jax/ppo.py). CPU, small sizes.
+"""Kinetix env wrapper (envs/kinetix.py) and PPO (acnet_jax/ppo.py). CPU, small sizes. PPO on real Kinetix
+levels is the pipeline's experts stage (tests/test_kinetix_pipeline.py: shapes, learning, flagging).
 
 Kinetix compiles slowly (~15 s per distinct jitted step program on 2 cores), so the env tests share a
 few module-level jitted functions instead of jitting per test.
@@ -227,15 +228,6 @@ def test_ppo_learns_point_reach(capsys):
         assert float(m["success_rate"][s, -5:].mean()) > 0.6 > float(m["success_rate"][s, 0])
     a = policy_action(p, jnp.zeros((3, 4)), jax.random.key(0), deterministic=True)
     assert a.shape == (3, 2)
-
-
-def test_ppo_runs_on_kinetix(env):
-    cfg = PPOConfig(total_steps=8 * 16, num_envs=8, num_steps=16, hidden=16, num_minibatches=2,
-                    update_epochs=1)
-    params, m = jax.jit(make_train(env, cfg))(jax.random.key(0))
-    assert params["actor"]["mlp"]["l0"]["w"].shape == (679, 16)
-    assert all(np.isfinite(np.array(m[k])).all() for k in ("pg_loss", "v_loss", "entropy", "grad_norm"))
-    assert int(m["steps"][-1]) == 128
 
 
 def test_jax2d_clip_shim():

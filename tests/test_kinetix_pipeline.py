@@ -3,10 +3,11 @@
 The `piped` fixture (tests/kinetix_run.py) runs every stage once, stage by stage as on the GPU (experts;
 data + policies; sweep); here the whole CLI runs again and must resume everything. Kinetix compiles slowly
 on 2 cores (~20-35 s per program with the physics in it; the pipeline has six), so the run takes ~6 minutes
-(beside the other xdist worker); the other tests reuse its artifacts (the level-group test compiles its own
-programs: ~2.5 min). The sweep reruns on a copy of the run (resume, time budget, batching over d) are in
-tests/test_kinetix_sweep_reruns.py and the pieces that need no run in tests/test_kinetix_stages.py, so that
-the other worker takes them.
+(beside the other xdist worker); the other tests reuse its artifacts. The suite runs on 2 CPU devices
+(tests/conftest.py), so the level axis is sharded as on a multi-GPU machine, and the level-group test's one
+level, padded to two, reuses the run's compiled programs (but its one-cell-per-call sweep: ~1.5 min). The
+sweep reruns on a copy of the run (resume, time budget) are in tests/test_kinetix_sweep_reruns.py and the
+pieces that need no run in tests/test_kinetix_stages.py, so that the other worker takes them.
 
 gears is the cheap honest PPO check: a uniform-ish random policy solves it sometimes (~0.13 measured), and
 24 tiny PPO updates reach ~0.5; grasp_easy (an RTC level) is not learnt at this budget and gets flagged.
@@ -38,6 +39,11 @@ def test_stages_write_artifacts(piped):
         assert (out / name).stat().st_size > 0, name
     assert sorted(p.name for p in (run_dir / "experts").iterdir()) == ["gears.npz", "grasp_easy.npz"]
     assert (run_dir / "experts" / "gears.npz").stat().st_size < 2**20
+    # PPO on real Kinetix (test_expert_beats_random... checks it learns): keep_experts actors of 679 -> hidden
+    kp = piped["kp"]
+    actor = checkpoint.load(run_dir / "experts" / "gears.npz")[0]["actor"]
+    assert actor["mlp"]["l0"]["w"].shape == (kp.keep_experts, 679, kp.ppo_hidden)
+    assert all(np.isfinite(np.asarray(x, np.float32)).all() for x in jax.tree.leaves(actor))
     # policies are stacked per level: one leading axis of len(levels)
     params, _, norm, _ = checkpoint.load(run_dir / "base.ckpt")
     assert all(x.shape[0] == len(LEVELS) for x in jax.tree.leaves(params))
@@ -101,6 +107,8 @@ def test_resumed_policies_hold_the_epoch24_base(piped):
                                jax.random.key(0), log=lambda s: None)
     want = checkpoint.load(piped["run"] / "base24.ckpt")[0]["params"]
     got = run.scheme_params("naive_base24")["policy"]
+    # the level axis is sharded over every device (2 CPU devices here: tests/conftest.py)
+    assert all(len(x.sharding.device_set) == jax.device_count() == 2 for x in jax.tree.leaves(got))
     assert jax.tree.structure(got) == jax.tree.structure(want)
     for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
         np.testing.assert_array_equal(np.asarray(g)[: len(LEVELS)], w)
@@ -149,59 +157,73 @@ def _group_out(piped, tmp_path, level):
     return g
 
 
-def test_level_group_runs_on_its_levels_and_merges(piped, tmp_path):
-    """--set subset=grasp_easy: the expert is the full run's (its file), data/policies/sweep in group_1/; the
-    group's outputs merge with gears' into the full run's table."""
+def test_level_group_reproduces_its_levels_and_merges(piped, tmp_path):
+    """--set subset=gears: the expert is the full run's (its file), data/policies/sweep in group_0/. The group
+    reproduces the full run's gears bit for bit, and its outputs merge with grasp_easy's into the full table.
+
+    Random streams are keyed by level (ks.level_keys) and each device runs one level of one program: on the
+    suite's 2 CPU devices (tests/conftest.py) the group's level, padded to 2, runs the full run's data and policy
+    programs (the same executables, from the suite's compile cache). Its sweep runs one cell per call
+    (max_delay_batch=1) against the full run's calls vmapped over d = 0, 1: a cell draws the same keys either
+    way, so it must give the same episodes.
+    """
+    assert ks.padded(1) == ks.padded(len(LEVELS)), "tests/conftest.py runs the suite on 2 CPU devices"
+    assert any("7 cells of 2 levels (16 episodes, BID 16) in 3 calls of <= 5 delays; compiling 1 programs" in ln
+               for ln in piped["logs"]["sweep"])
+    assert any("naive e=1 d=0,1  success" in ln for ln in piped["logs"]["sweep"])
     run_dir = tmp_path / "run"
     (run_dir / "experts").mkdir(parents=True)
-    shutil.copy(piped["run"] / "experts" / "grasp_easy.npz", run_dir / "experts")  # gears' is not needed
+    shutil.copy(piped["run"] / "experts" / "gears.npz", run_dir / "experts")  # grasp_easy's is not needed
     # env_bench_steps=0: no env-only throughput program (~30 s of compile on 2 cores); it changes no result and
     # the fixture's run covers it (test_stages_json_rates)
-    kp = kinetix.get_preset("tiny", ["subset=grasp_easy", "env_bench_steps=0"])
-    assert ks.group_dir(kp) == "group_1" and ks.group_preset(kp).levels == ("grasp_easy",)
+    kp = kinetix.get_preset("tiny", ["subset=gears", "env_bench_steps=0", "max_delay_batch=1"])
+    assert ks.group_dir(kp) == "group_0" and ks.group_preset(kp).levels == ("gears",)
     logs = []
     did = kinetix.run(kp, run_dir, tmp_path / "out_g", ["data", "policies", "sweep"], log=logs.append)
     assert did == {"experts": "resumed", "data": "collected", "policies": "trained", "sweep": "evaluated"}
-    g = run_dir / "group_1"
+    assert any("7 cells of 1 levels (16 episodes, BID 16) in 6 calls of <= 1 delays; compiling 1 programs" in ln
+               for ln in logs)
+    g = run_dir / "group_0"
     for name in ("data.json", "base.ckpt", "acnet.ckpt", "sweep.csv", "sweep_cells.jsonl"):
         assert (g / name).exists() and not (run_dir / name).exists(), name
-    params, _, _, _ = checkpoint.load(g / "base.ckpt")
-    assert all(x.shape[0] == 1 for x in jax.tree.leaves(params))
-    # the group's data come from grasp_easy's expert: its demo success matches that expert's solve rate
-    demo = json.loads((g / "data.json").read_text())["report"]["demo_success"]
-    full_demo = json.loads((piped["run"] / "data.json").read_text())["report"]["demo_success"]
-    assert len(demo) == 1 and abs(demo[0] - full_demo[1]) < 0.2
-    rows = read_csv(tmp_path / "out_g" / "sweep.csv")
-    assert {r["task"] for r in rows} == {"grasp_easy"} and len(rows) == len(read_csv(piped["out"] / "sweep.csv")) // 2
-    # random streams are keyed by level (ks.level_keys): the group reproduces the full run's grasp_easy policies
-    # up to float rounding (1 vmapped level against 2 compiles differently and training amplifies it; measured:
-    # relative L2 distance 5e-4..2.5e-3 per stage, against ~1.0 between the two levels' policies) ...
+    report = json.loads((g / "data.json").read_text())["report"]
+    full_report = json.loads((piped["run"] / "data.json").read_text())["report"]
+    assert report["transitions_per_level"] == full_report["transitions_per_level"]
+    for k in ("episodes", "demo_success", "obs_mean"):
+        assert report[k] == full_report[k][:1], k
     for stage in ks.POLICY_STAGES:
         pg, pf = (jax.tree.leaves(checkpoint.load(d / f"{stage}.ckpt")[0]) for d in (g, piped["run"]))
-        dist = sum(float(np.sum((np.asarray(x[0], np.float64) - np.asarray(y[1], np.float64)) ** 2))
-                   for x, y in zip(pg, pf))
-        norm = sum(float(np.sum(np.asarray(y[1], np.float64) ** 2)) for y in pf)
-        assert (dist / norm) ** 0.5 < 1e-2, stage
-    # ... and its rows, where the rounding flips the odd episode (measured: success within one episode, one
-    # mean length off by 4.5%)
-    full_rows = [r for r in read_csv(piped["out"] / "sweep.csv") if r["task"] == "grasp_easy"]
-    cell = lambda r: (r["scheme"], r["d"], r["e"], r["episodes"])  # noqa: E731
-    assert [cell(r) for r in rows] == [cell(r) for r in full_rows]
-    for r, f in zip(rows, full_rows):
-        assert abs(float(r["success"]) - float(f["success"])) <= 2 / int(r["episodes"]) + 1e-9, (r, f)
-        for k in ("jerk", "handoff_jump", "mean_length"):
-            assert float(r[k]) == pytest.approx(float(f[k]), rel=0.1), (k, r, f)
+        assert [x.shape[0] for x in pg] == [1] * len(pg)
+        for x, y in zip(pg, pf, strict=True):
+            np.testing.assert_array_equal(np.asarray(x[0]), np.asarray(y[0]), err_msg=stage)
+    # the cells' unrounded rows (sweep.csv has 4 decimals): the episodes' outcomes exactly; the smoothness
+    # metrics to the rounding of the d-vmapped program (measured: up to 5e-6 relative)
+    one, batched = ({(c["scheme"], c["e"], c["d"]): [r for r in c["rows"] if r["task"] == "gears"]
+                     for c in map(json.loads, p.read_text().splitlines())}
+                    for p in (g / "sweep_cells.jsonl", piped["run"] / "sweep_cells.jsonl"))
+    assert list(one) == list(batched) and len(one) == 7
+    for c in one:
+        for a, b in zip(one[c], batched[c], strict=True):
+            exact = ("task", "scheme", "d", "e", "episodes", "success", "success_se")
+            assert [a[k] for k in exact] == [b[k] for k in exact], (c, a, b)
+            for k in ("jerk", "handoff_jump", "mean_length"):
+                assert a[k] == pytest.approx(b[k], rel=5e-5), (c, k, a, b)
+    assert any(r["success"] > 0 for rs in one.values() for r in rs)  # gears' expert is learnt: not all zeros
+    timing = json.loads((g / "sweep_meta.json").read_text())["timing"]
+    assert (timing["calls"], timing["programs"]) == (6, 1)
+    rows = read_csv(tmp_path / "out_g" / "sweep.csv")
+    assert {r["task"] for r in rows} == {"gears"} and len(rows) == len(read_csv(piped["out"] / "sweep.csv")) // 2
     assert "mean of 1 levels" in (tmp_path / "out_g" / "table.md").read_text()
 
     merged = tmp_path / "merged"
     full = kinetix.get_preset("tiny")
-    assert [r["level"] for r in read_csv(tmp_path / "out_g" / "experts.csv")] == ["grasp_easy"]
-    assert kinetix.merge(full, [_group_out(piped, tmp_path, "gears"), tmp_path / "out_g"], merged) == []
+    assert [r["level"] for r in read_csv(tmp_path / "out_g" / "experts.csv")] == ["gears"]
+    assert kinetix.merge(full, [tmp_path / "out_g", _group_out(piped, tmp_path, "grasp_easy")], merged) == []
     assert read_csv(merged / "experts.csv") == read_csv(piped["out"] / "experts.csv")  # each group's own level's row
     m = read_csv(merged / "sweep.csv")
-    assert [r for r in m if r["task"] == "gears"] == [r for r in read_csv(piped["out"] / "sweep.csv")
-                                                     if r["task"] == "gears"]
-    assert [r for r in m if r["task"] == "grasp_easy"] == rows
+    assert [r for r in m if r["task"] == "grasp_easy"] == [r for r in read_csv(piped["out"] / "sweep.csv")
+                                                          if r["task"] == "grasp_easy"]
+    assert [r for r in m if r["task"] == "gears"] == rows
     table = (merged / "table.md").read_text()
     assert "mean of 2 levels" in table and "Incomplete" not in table and (merged / "success_vs_delay.png").exists()
 

@@ -1,16 +1,13 @@
 """The Kinetix sweep stage rerun on a copy of the `tiny` pipeline run (the `piped` fixture, tests/kinetix_run.py,
-which tests/test_kinetix_pipeline.py checks): resumed cell by cell, cut by its time budget, and batched over d
-against one cell per call.
+which tests/test_kinetix_pipeline.py checks): resumed cell by cell, cut by its time budget, and only with the
+same policies. (Batched over d against one cell per call: the level-group test in that file.)
 
-A file of its own so that under `pytest -n 2 --dist loadfile` it can run on the other worker: the batching
-test compiles and runs its own sweep program (~1 min on 2 cores), which would otherwise follow the pipeline
-file's other tests on the same worker. Collected last (tests/conftest.py): that worker gets here after its
-other files, by when the pipeline run is done (else it waits for it).
+A file of its own so that under `pytest -n 2 --dist loadfile` it can run on the other worker. Collected last
+(tests/conftest.py): that worker gets here after its other files, by when the pipeline run is done (else it
+waits for it).
 """
 import json
 import shutil
-
-import pytest
 
 from acnet_jax import kinetix
 from acnet_jax import kinetix_sweep as kw
@@ -80,32 +77,3 @@ def test_sweep_resumes_only_cells_of_the_same_policies(piped, tmp_path):
     c2 = (cells[2]["scheme"], cells[2]["e"], cells[2]["d"])
     assert {(r["scheme"], int(r["e"]), int(r["d"]) if r["scheme"] != "sync" else 0)
             for r in read_csv(tmp_path / "out" / "sweep.csv")} == {(c["scheme"], c["e"], c["d"]) for c in cells} - {c2}
-
-
-def test_sweep_batched_over_d_equals_one_cell_per_call(piped, tmp_path):
-    """The default sweep runs each e = 1 job's d = 0 and 1 in one call vmapped over d; max_delay_batch=1 (one
-    unbatched call per cell) gives the same rows: a cell draws the same keys either way."""
-    assert any("7 cells of 2 levels (16 episodes, BID 16) in 3 calls of <= 5 delays; compiling 1 programs" in ln
-               for ln in piped["logs"]["sweep"])
-    assert any("naive e=1 d=0,1  success" in ln for ln in piped["logs"]["sweep"])
-    run_dir = tmp_path / "run"
-    shutil.copytree(piped["run"], run_dir)
-    for name in ("sweep.csv", "sweep_meta.json", "sweep_cells.jsonl"):
-        (run_dir / name).unlink()
-    kp = kinetix.get_preset("tiny", ["max_delay_batch=1", "env_bench_steps=0"])
-    logs = []
-    assert kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)["sweep"] == "evaluated"
-    assert any("in 6 calls of <= 1 delays; compiling 1 programs" in ln for ln in logs)
-    # the cells' unrounded rows (sweep.csv has 4 decimals)
-    one, batched = ({(c["scheme"], c["e"], c["d"]): c["rows"] for c in map(json.loads, p.read_text().splitlines())}
-                    for p in (run_dir / "sweep_cells.jsonl", piped["run"] / "sweep_cells.jsonl"))
-    assert list(one) == list(batched) and len(one) == 7
-    for c in one:
-        for a, b in zip(one[c], batched[c], strict=True):
-            exact = ("task", "scheme", "d", "e", "episodes", "success", "success_se")
-            assert [a[k] for k in exact] == [b[k] for k in exact], (c, a, b)
-            # the vmapped program rounds differently: measured up to 5e-6 relative
-            for k in ("jerk", "handoff_jump", "mean_length"):
-                assert a[k] == pytest.approx(b[k], rel=5e-5), (c, k, a, b)
-    timing = json.loads((run_dir / "sweep_meta.json").read_text())["timing"]
-    assert (timing["calls"], timing["programs"]) == (6, 1)
