@@ -23,10 +23,11 @@ A stage whose artifact is in the run dir is skipped (made with other knobs: an e
 Run dir: experts/<level>.npz (one level's kept PPO actors, bfloat16, ~1 MB, + solve rates; keyed by the
 level, so any run or group that needs that level reuses it), data.json (the imitation data itself is
 regenerated from the experts and the seed whenever a policy stage must train), base24 / base /
-training_rtc / acnet .ckpt (stacked per level), sweep_cells.jsonl (finished (scheme, e, d) cells, each
-with the fingerprint of the policies it was swept with: the sweep resumes cell by cell, also on a fresh
-machine whose retrained policies have the same fingerprint), sweep_meta.json (complete or not), sweep.csv
-when the sweep is complete.
+training_rtc / acnet .ckpt (stacked per level; base24's Adam state apart in base24_opt.ckpt, which only
+the base stage reads: a run dir with base.ckpt needs it no more), sweep_cells.jsonl (finished (scheme, e,
+d) cells, each with the fingerprint of the policies it was swept with: the sweep resumes cell by cell, also
+on a fresh machine whose retrained policies have the same fingerprint), sweep_meta.json (complete or not),
+sweep.csv when the sweep is complete.
 Outputs (--out): experts.csv, sweep.csv, table.md, success_vs_delay.png, success_vs_horizon.png (the full
 grid's e > max(1, d) cells, once some are complete), stages.json.
 
@@ -348,7 +349,8 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
     out.mkdir(parents=True, exist_ok=True)
     if force:
         for s in STAGES[STAGES.index(stages[0]):]:
-            for a in _artifacts(run_dir, s, kp):
+            # base24_opt.ckpt too, though no later stage reads it (pipeline.opt_ckpt)
+            for a in _artifacts(run_dir, s, kp) + ([pipeline.opt_ckpt(gdir)] if s == "policies" else []):
                 a.unlink(missing_ok=True)
     book = _Stages(out / "stages.json", command)
     envs = [KinetixEnv(lv, action_noise=kp.action_noise, max_steps=kp.max_steps) for lv in kp.levels]

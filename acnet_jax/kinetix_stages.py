@@ -600,7 +600,8 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
             level_keys(jax.random.fold_in(k24, 0), kp))
         params, opt, h = _stacked_epochs("base", base_ep(), params,
                                          _opt_init(params), fz(stats), ds, k24, tc.base_epochs, tc, kp, log)
-        return {"params": params, "opt": pipeline._opt_to_dict(opt)}, h
+        pipeline.save_opt(run_dir, jax.device_get(_head(opt, L)), rc)  # before base24.ckpt, as pipeline.train_run
+        return {"params": params}, h
 
     def stacked(tree):  # a loaded checkpoint holds the L real levels: pad and shard like the data
         return shard_leading(tree, padded(L))
@@ -608,9 +609,8 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
     b24 = stacked(stage("base24", do_base24))
 
     def do_base(ds, stats):
-        params, _, h = _stacked_epochs("base+", base_ep(), b24["params"],
-                                       pipeline._opt_from_dict(b24["opt"]), fz(stats), ds, kb, tc.extra_epochs,
-                                       tc, kp, log)
+        params, _, h = _stacked_epochs("base+", base_ep(), b24["params"], stacked(pipeline.load_opt(run_dir, rc)),
+                                       fz(stats), ds, kb, tc.extra_epochs, tc, kp, log)
         return {"params": params}, h
 
     def do_trtc(ds, stats):

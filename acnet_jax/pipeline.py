@@ -64,14 +64,6 @@ def fingerprint(tree) -> str:
     return checkpoint.digest({jax.tree_util.keystr(k): np.asarray(x) for k, x in leaves})[:16]
 
 
-def _opt_to_dict(s: optim.AdamState) -> dict:
-    return {"step": s.step, "mu": s.mu, "nu": s.nu}
-
-
-def _opt_from_dict(d: dict) -> optim.AdamState:
-    return optim.AdamState(step=d["step"], mu=d["mu"], nu=d["nu"])
-
-
 def policy_of(scheme: str) -> str:
     """Which of the Run's policies `scheme` deploys, by field name: naive, sync, rtc, rtc_hard and BID share `base`
     (32 epochs), naive_base24 is `base24`, training_rtc its own; "acnet" (acnet, acnet_rtc) stands for
@@ -121,6 +113,26 @@ def _ckpt(run_dir, name) -> pathlib.Path:
     return pathlib.Path(run_dir) / f"{name}.ckpt"
 
 
+def opt_ckpt(run_dir) -> pathlib.Path:
+    """base24's Adam state, beside base24.ckpt (parameters only): only the `base` stage, which continues
+    base24's training, reads it, so a run dir whose base.ckpt exists needs it no more. Apart, it can be left
+    out where size counts (2x the parameters: a device call's carry, the Kinetix results README)."""
+    return pathlib.Path(run_dir) / "base24_opt.ckpt"
+
+
+def save_opt(run_dir, opt: optim.AdamState, config: dict) -> pathlib.Path:
+    return checkpoint.save(opt_ckpt(run_dir), {"step": opt.step, "mu": opt.mu, "nu": opt.nu}, config)
+
+
+def load_opt(run_dir, config: dict) -> optim.AdamState:
+    path = opt_ckpt(run_dir)
+    if not path.exists():
+        raise FileNotFoundError(f"missing {path}: base.ckpt continues base24's training from its Adam state; "
+                                f"retrain from base24 (--force) or bring the file back")
+    d = checkpoint.load(path, expected_config=config)[0]
+    return optim.AdamState(step=d["step"], mu=d["mu"], nu=d["nu"])
+
+
 def stage_keys(seed: int):
     """(demos, base24, base, training_rtc, acnet) keys of a run's seed (experiments re-derive them)."""
     return jax.random.split(jax.random.key(seed), 5)
@@ -142,6 +154,7 @@ def train_run(p: Preset, env, run_dir, demos_fn, seed: int = 0, force: bool = Fa
     if force:
         for s in STAGES:
             _ckpt(run_dir, s).unlink(missing_ok=True)
+        opt_ckpt(run_dir).unlink(missing_ok=True)
     kdemo, k1, k2, k3, k4 = stage_keys(seed)
     timings, hist = {}, {}
 
@@ -170,13 +183,14 @@ def train_run(p: Preset, env, run_dir, demos_fn, seed: int = 0, force: bool = Fa
 
     def do_base24():
         params, opt, h = train.stage_base(ds, cfg, p.flow, tc, k1, tc.base_epochs, log=log)
-        return {"params": params, "opt": _opt_to_dict(opt)}, h
+        save_opt(run_dir, opt, rc)  # before base24.ckpt: a base24.ckpt on disk always has its state beside it
+        return {"params": params}, h
 
     b24 = stage("base24", do_base24)
 
     def do_base():
         params, _, h = train.stage_base(ds, cfg, p.flow, tc, k2, tc.extra_epochs, b24["params"],
-                                        _opt_from_dict(b24["opt"]), log, name="base+")
+                                        load_opt(run_dir, rc), log, name="base+")
         return {"params": params}, h
 
     base = stage("base", do_base)["params"]

@@ -2,6 +2,7 @@
 smoothing the handoff relative to naive stitching."""
 import csv
 import dataclasses
+import shutil
 
 import jax
 import numpy as np
@@ -39,12 +40,35 @@ def test_every_stage_writes_a_checkpoint_and_resumes(trained):
     env, run_dir, summary = trained
     for s in pipeline.STAGES:
         assert (run_dir / f"{s}.ckpt").exists()
+    # base24's Adam state apart (pipeline.opt_ckpt): the moments of every parameter, and the step count
+    assert set(checkpoint.load(run_dir / "base24.ckpt")[0]) == {"params"}
+    opt = checkpoint.load(pipeline.opt_ckpt(run_dir))[0]
+    assert int(opt["step"]) == PRESET.train.base_epochs * summary["demos"]["chunks"] // PRESET.train.batch_size
+    params = checkpoint.load(run_dir / "base24.ckpt")[0]["params"]
+    for k in ("mu", "nu"):
+        assert jax.tree.structure(opt[k]) == jax.tree.structure(params)
     assert summary["demos"]["expert_success"] > 0.9
     assert 0 < summary["params"]["trainable_pct"] < 100
     logs = []
     pipeline.train_run(PRESET, env, run_dir, scripted_demos, seed=0, log=logs.append)
     assert sum("resumed" in line for line in logs) == len(pipeline.STAGES)
     assert not any("epoch" in line for line in logs)
+
+
+def test_only_the_base_stage_needs_base24_opt(trained, tmp_path):
+    """A run dir with base.ckpt resumes every stage without base24_opt.ckpt (a carry may leave it out); one
+    that still has to train the base says which file it lacks."""
+    env, run_dir, _ = trained
+    run = tmp_path / "run"
+    shutil.copytree(run_dir, run)
+    pipeline.opt_ckpt(run).unlink()
+    logs = []
+    pipeline.train_run(PRESET, env, run, scripted_demos, seed=0, log=logs.append)
+    assert sum("resumed" in line for line in logs) == len(pipeline.STAGES) and not pipeline.opt_ckpt(run).exists()
+    (run / "base.ckpt").unlink()
+    with pytest.raises(FileNotFoundError, match="base24_opt.ckpt"):
+        pipeline.train_run(PRESET, env, run, scripted_demos, seed=0, log=logs.append)
+    assert not (run / "base.ckpt").exists()
 
 
 def test_loaded_run_holds_the_epoch24_base(trained):

@@ -31,8 +31,8 @@ def test_stages_write_artifacts(piped):
     assert logs["experts_did"] == {"experts": "trained"}
     assert logs["data_did"] == {"experts": "resumed", "data": "collected", "policies": "trained"}
     assert logs["sweep_did"]["sweep"] == "evaluated"
-    for name in ("experts/gears.npz", "experts/grasp_easy.npz", "data.json", "base24.ckpt", "base.ckpt",
-                 "training_rtc.ckpt", "acnet.ckpt",
+    for name in ("experts/gears.npz", "experts/grasp_easy.npz", "data.json", "base24.ckpt", "base24_opt.ckpt",
+                 "base.ckpt", "training_rtc.ckpt", "acnet.ckpt",
                  "sweep.csv", "sweep_cells.jsonl", "sweep_meta.json"):
         assert (run_dir / name).exists(), name
     for name in ("experts.csv", "sweep.csv", "table.md", "success_vs_delay.png", "stages.json"):
@@ -48,6 +48,11 @@ def test_stages_write_artifacts(piped):
     params, _, norm, _ = checkpoint.load(run_dir / "base.ckpt")
     assert all(x.shape[0] == len(LEVELS) for x in jax.tree.leaves(params))
     assert norm["obs_min"].shape == (len(LEVELS), 679)
+    # base24.ckpt holds parameters only (its Adam state is base24_opt.ckpt: 2x the parameters), so it is the
+    # size of base.ckpt
+    assert set(checkpoint.load(run_dir / "base24.ckpt")[0]) == {"params"}
+    sizes = {n: (run_dir / f"{n}.ckpt").stat().st_size for n in ("base24", "base", "base24_opt")}
+    assert abs(sizes["base24"] / sizes["base"] - 1) < 0.02 and 1.9 < sizes["base24_opt"] / sizes["base"] < 2.1
     d = json.loads((run_dir / "data.json").read_text())["report"]
     assert d["transitions_per_level"] == 2048 and len(d["episodes"]) == 2 and min(d["episodes"]) > 0
 

@@ -186,3 +186,24 @@ def test_merge_entry_names_a_dir_and_maybe_its_levels(tmp_path):
     assert kinetix._group_arg(tmp_path / "g0") == (tmp_path / "g0", None)
     assert kinetix._group_arg(str(colon)) == (colon, None)
     assert kinetix._group_arg(f"{tmp_path}/g:1/out") == (tmp_path / "g:1" / "out", None)  # no levels after ':'
+
+
+def test_kinetix_modules_import_without_the_testbed_wheels():
+    """WHEELS=kinetix (experiments/gpu/wheels.sh) leaves out mujoco, mujoco-mjx, glfw, trimesh and mcap: the
+    Kinetix pipeline must import without them (its stages import nothing more lazily: a tiny data + policies +
+    sweep run with them blocked ran through, session 19, results README)."""
+    import subprocess
+    import sys
+
+    code = """
+import importlib.abc, sys
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.split(".")[0] in {"mujoco", "mcap", "trimesh", "glfw"}:
+            raise ImportError("blocked: " + name)
+sys.meta_path.insert(0, Block())
+import acnet_jax.kinetix, envs.kinetix
+print("ok")
+"""
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]

@@ -15,9 +15,11 @@ from tests.kinetix_run import read_csv
 
 
 def test_sweep_resumes_cell_by_cell(piped, tmp_path):
-    """Finished (scheme, e, d) cells come back from sweep_cells.jsonl; nothing is recompiled or rerun."""
+    """Finished (scheme, e, d) cells come back from sweep_cells.jsonl; nothing is recompiled or rerun. The run
+    dir lacks base24_opt.ckpt, as a carry to a fresh machine may (no stage after the base reads it)."""
     run_dir = tmp_path / "run"
     shutil.copytree(piped["run"], run_dir)
+    (run_dir / "base24_opt.ckpt").unlink()
     (run_dir / "sweep.csv").unlink()
     (run_dir / "sweep_meta.json").unlink()
     kp = kinetix.get_preset("tiny", ["env_bench_steps=0"])  # a knob that changes no result

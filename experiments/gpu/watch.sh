@@ -6,7 +6,21 @@ limit=${1:-540}; t=0
 out=${KX_OUT:-runs/kinetix_out}
 # the experts this run trained (carried ones are already at home): back as experts.tgz, in every snapshot
 new_experts() { (cd runs/kinetix 2>/dev/null && find experts -name '*.npz' -newer ../kinetix.pid 2>/dev/null); }
+# KX_CKPT=1: also a small level group's policy checkpoints, each file as $OUT/<group dir>.<name>.ckpt (a returned
+# file is at most 16 MiB: one full-size level's are 2.8-8.6 MB, base24_opt.ckpt 17 MB), to be carried to a fresh
+# machine that then only sweeps (results README). base24_opt.ckpt only while base.ckpt, its one reader, is missing.
+ckpts() {
+  [ "${KX_CKPT:-0}" = 1 ] || return 0
+  for f in runs/kinetix/group_*/*.ckpt; do  # complete files only: checkpoint.save renames a hidden temp file
+    [ -f "$f" ] || continue
+    d=$(dirname "$f"); n=$(basename "$f")
+    [ "$n" = base24_opt.ckpt ] && [ -f "$d/base.ckpt" ] && { rm -f "$OUT/$(basename "$d").$n"; continue; }
+    if [ "$(stat -c %s "$f")" -le $((16 * 1024 * 1024)) ]; then cp "$f" "$OUT/$(basename "$d").$n"
+    else echo "watch: $f is over the 16 MiB a returned file may be: not returned"; fi
+  done
+}
 snap() {
+  ckpts
   cp runs/kinetix.log "$out"/kinetix.log 2>/dev/null; tar czf $OUT/kinetix_out.tgz -C "$(dirname "$out")" "$(basename "$out")"
   e=$(new_experts); [ -n "$e" ] && tar czf $OUT/experts.tgz -C runs/kinetix $e
   # the run dir but its checkpoints and experts (kB: data.json, the finished sweep cells with their policies'

@@ -2,12 +2,20 @@
 # Here, not on the GPU machine: build .whl/ (git-ignored, ~34 MB), the wheels the device lacks beside its own
 # JAX, at the versions of requirements.lock, for its Python 3.12. Nothing under runs/ or .whl/ outlives a
 # session's checkout, so each session builds it once (seconds; after `make install`):  bash experiments/gpu/wheels.sh
+# WHEELS=kinetix leaves out the MuJoCo testbed's and MCAP's wheels (mujoco, mujoco-mjx, glfw, trimesh, mcap:
+# ~7.8 MB), which the Kinetix pipeline never imports, to make room in a carry for one level's checkpoints
+# (the Kinetix results README, "How long a machine stays").
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 pip="${PIP:-.venv/bin/pip}"
 pkgs="kinetix-env jax2d jaxgl gymnax gymnasium distrax tfp-nightly dm-tree decorator grain array_record zarr
 numcodecs asciitree omegaconf wandb pydantic pydantic_core annotated-types typing-inspection opentelemetry-api
-platformdirs portpicker mujoco mujoco-mjx glfw trimesh mcap"
+platformdirs portpicker"
+case "${WHEELS:-all}" in
+  all) pkgs="$pkgs mujoco mujoco-mjx glfw trimesh mcap" ;;
+  kinetix) ;;
+  *) echo "WHEELS=${WHEELS}: expected all or kinetix"; exit 1 ;;
+esac
 pins=()
 for p in $pkgs; do
   pin=$(grep -i -E "^${p//[-_]/[-_]}==" requirements.lock) || { echo "$p is not in requirements.lock"; exit 1; }
@@ -20,6 +28,6 @@ rm -rf .whl.tmp && mkdir .whl.tmp
 "$pip" wheel -q --no-deps -w .whl.tmp "$(grep -i '^antlr4-python3-runtime==' requirements.lock)"
 # what the Kinetix runs never import, to stay under the 64 MiB a device call carries
 zip -q -d .whl.tmp/wandb-*.whl 'wandb/bin/*'
-zip -q -d .whl.tmp/mujoco_mjx-*.whl 'mujoco/mjx/test_data/*'
+[ "${WHEELS:-all}" = kinetix ] || zip -q -d .whl.tmp/mujoco_mjx-*.whl 'mujoco/mjx/test_data/*'
 rm -rf .whl && mv .whl.tmp .whl
 du -sh .whl
