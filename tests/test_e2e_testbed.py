@@ -43,7 +43,7 @@ def test_every_stage_writes_a_checkpoint_and_resumes(trained):
     # base24's Adam state apart (pipeline.opt_ckpt): the moments of every parameter, and the step count
     assert set(checkpoint.load(run_dir / "base24.ckpt")[0]) == {"params"}
     opt = checkpoint.load(pipeline.opt_ckpt(run_dir))[0]
-    assert int(opt["step"]) == PRESET.train.base_epochs * summary["demos"]["chunks"] // PRESET.train.batch_size
+    assert int(opt["step"]) == PRESET.train.base_epochs * (summary["demos"]["chunks"] // PRESET.train.batch_size)
     params = checkpoint.load(run_dir / "base24.ckpt")[0]["params"]
     for k in ("mu", "nu"):
         assert jax.tree.structure(opt[k]) == jax.tree.structure(params)

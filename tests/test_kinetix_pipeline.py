@@ -168,7 +168,8 @@ def test_level_group_reproduces_its_levels_and_merges(piped, tmp_path):
 
     Random streams are keyed by level (ks.level_keys) and each device runs one level of one program: on the
     suite's 2 CPU devices (tests/conftest.py) the group's level, padded to 2, runs the full run's data and policy
-    programs (the same executables, from the suite's compile cache). Its sweep runs one cell per call
+    programs (the same executables, from the suite's compile cache: measured, the data program in 4.4 s against
+    the run's 48.6 s to compile, the policy epochs' 3-6 s against 20-32 s). Its sweep runs one cell per call
     (max_delay_batch=1) against the full run's calls vmapped over d = 0, 1: a cell draws the same keys either
     way, so it must give the same episodes.
     """

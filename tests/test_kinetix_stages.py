@@ -192,6 +192,7 @@ def test_kinetix_modules_import_without_the_testbed_wheels():
     """WHEELS=kinetix (experiments/gpu/wheels.sh) leaves out mujoco, mujoco-mjx, glfw, trimesh and mcap: the
     Kinetix pipeline must import without them (its stages import nothing more lazily: a tiny data + policies +
     sweep run with them blocked ran through, session 19, results README)."""
+    import pathlib
     import subprocess
     import sys
 
@@ -205,5 +206,6 @@ sys.meta_path.insert(0, Block())
 import acnet_jax.kinetix, envs.kinetix
 print("ok")
 """
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    root = str(pathlib.Path(__file__).parents[1])
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=root)
     assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
