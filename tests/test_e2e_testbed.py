@@ -41,12 +41,12 @@ def test_every_stage_writes_a_checkpoint_and_resumes(trained):
     for s in pipeline.STAGES:
         assert (run_dir / f"{s}.ckpt").exists()
     # base24's Adam state apart (pipeline.opt_ckpt): the moments of every parameter, and the step count
-    assert set(checkpoint.load(run_dir / "base24.ckpt")[0]) == {"params"}
+    b24 = checkpoint.load(run_dir / "base24.ckpt")[0]
+    assert set(b24) == {"params"}
     opt = checkpoint.load(pipeline.opt_ckpt(run_dir))[0]
     assert int(opt["step"]) == PRESET.train.base_epochs * (summary["demos"]["chunks"] // PRESET.train.batch_size)
-    params = checkpoint.load(run_dir / "base24.ckpt")[0]["params"]
     for k in ("mu", "nu"):
-        assert jax.tree.structure(opt[k]) == jax.tree.structure(params)
+        assert jax.tree.structure(opt[k]) == jax.tree.structure(b24["params"])
     assert summary["demos"]["expert_success"] > 0.9
     assert 0 < summary["params"]["trainable_pct"] < 100
     logs = []

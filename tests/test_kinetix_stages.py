@@ -5,6 +5,9 @@ Kinetix reset, test_with_level_under_vmap, the longest), so under `pytest -n 2 -
 worker beside the pipeline file (tests/test_kinetix_pipeline.py) instead of after its run.
 """
 import dataclasses
+import pathlib
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -192,10 +195,6 @@ def test_kinetix_modules_import_without_the_testbed_wheels():
     """WHEELS=kinetix (experiments/gpu/wheels.sh) leaves out mujoco, mujoco-mjx, glfw, trimesh and mcap: the
     Kinetix pipeline must import without them (its stages import nothing more lazily: a tiny data + policies +
     sweep run with them blocked ran through, session 19, results README)."""
-    import pathlib
-    import subprocess
-    import sys
-
     code = """
 import importlib.abc, sys
 class Block(importlib.abc.MetaPathFinder):

@@ -15,7 +15,7 @@ ckpts() {
     [ -f "$f" ] || continue
     d=$(dirname "$f"); n=$(basename "$f")
     [ "$n" = base24_opt.ckpt ] && [ -f "$d/base.ckpt" ] && { rm -f "$OUT/$(basename "$d").$n"; continue; }
-    if [ "$(stat -c %s "$f")" -le $((16 * 1024 * 1024)) ]; then cp "$f" "$OUT/$(basename "$d").$n"
+    if [ "$(stat -c %s "$f")" -le $((16 * 1024 * 1024)) ]; then cp -u "$f" "$OUT/$(basename "$d").$n"  # -u: once per file
     else echo "watch: $f is over the 16 MiB a returned file may be: not returned"; fi
   done
 }
