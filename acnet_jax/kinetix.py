@@ -320,7 +320,7 @@ class _Stages:
 def _artifacts(run_dir: pathlib.Path, stage: str, kp: KinetixPreset) -> list[pathlib.Path]:
     g = run_dir / ks.group_dir(kp)  # a level group's data, policies and sweep live in their own sub-dir
     return {"experts": [ks.expert_path(run_dir, lv) for lv in ks.group_preset(kp).levels], "data": [g / "data.json"],
-            "policies": [pipeline._ckpt(g, s) for s in ks.POLICY_STAGES],
+            "policies": [pipeline._ckpt(g, s) for s in pipeline.STAGES],
             "sweep": [g / "sweep_cells.jsonl", g / "sweep.csv", g / "sweep_meta.json"]}[stage]
 
 

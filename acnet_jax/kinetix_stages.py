@@ -535,9 +535,6 @@ def _stacked_epochs(name, ep, trainable, opt, frozen, ds, key, epochs, tcfg: Tra
     return tr, op, {"mean": hist, "last_per_level": per_level[-1] if per_level else {}, "epoch_s": seconds}
 
 
-POLICY_STAGES = ("base24", "base", "training_rtc", "acnet")
-
-
 def _opt_init(trainable):
     return jax.jit(jax.vmap(optim.init), out_shardings=level_sharding())(trainable)
 

@@ -20,7 +20,7 @@ import jax
 import numpy as np
 import pytest
 
-from acnet_jax import checkpoint, kinetix, sweep
+from acnet_jax import checkpoint, kinetix, pipeline, sweep
 from acnet_jax import kinetix_stages as ks
 from acnet_jax import kinetix_sweep as kw
 from tests.kinetix_run import LEVELS, mtimes, read_csv
@@ -197,7 +197,7 @@ def test_level_group_reproduces_its_levels_and_merges(piped, tmp_path):
     assert report["transitions_per_level"] == full_report["transitions_per_level"]
     for k in ("episodes", "demo_success", "obs_mean"):
         assert report[k] == full_report[k][:1], k
-    for stage in ks.POLICY_STAGES:
+    for stage in pipeline.STAGES:
         pg, pf = (jax.tree.leaves(checkpoint.load(d / f"{stage}.ckpt")[0]) for d in (g, piped["run"]))
         assert [x.shape[0] for x in pg] == [1] * len(pg)
         for x, y in zip(pg, pf, strict=True):
