@@ -22,6 +22,10 @@ split. Session 19's 2 devices (below) and fewer duplicate Kinetix programs: 14.6
   executable the first compile produced: the same results as a fresh compile.
 - GC: tracing a Kinetix program allocates millions of short-lived objects, and Python's default thresholds
   collect every 700 net allocations (tracing + lowering the env-only program: 8.1 s default, 5.8 s raised).
+- Not used: XLA's CPU compile flags. `--xla_backend_optimization_level=0` compiles faster but runs slower
+  (session 20, 2 cores, code d58410c: tests/test_kinetix.py 58.2 -> 47.3 s, but the whole suite 875 s against
+  729-734 s, the piped Kinetix setup 709 s against 531 s); `--xla_llvm_disable_expensive_passes=true` saved
+  nothing (tests/test_kinetix.py 57.4 s).
 Set the device count in XLA_FLAGS, PJRT_NPROC or JAX_COMPILATION_CACHE_DIR yourself to override the second,
 third and fourth.
 """
