@@ -18,7 +18,7 @@ $(STAMP): requirements.lock pyproject.toml
 install: $(STAMP)
 
 ## The README's test command. Two workers, one test file each at a time (module fixtures stay whole): the
-## Kinetix pipeline file (~11.5 min on 2 cores, collected first: tests/conftest.py) runs beside the rest.
+## Kinetix pipeline file (~9.5-15 min on 2 cores, collected first: tests/conftest.py) runs beside the rest.
 test: install
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
