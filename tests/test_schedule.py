@@ -104,3 +104,25 @@ def test_handoff_jump_at_switches():
 def test_invalid_schedule(h, e, d, msg):
     with pytest.raises(ValueError, match=msg):
         schedule.validate(h, e, d)
+
+
+def test_delays_vmapped_give_each_delay_its_own_episode():
+    """The sweeps vmap one compiled episode over d (acnet_jax.kinetix_sweep batches up to max_delay_batch
+    delays per call): each lane must be exactly the episode of its own (key, d), as one call per d gives.
+    The scheme adds key-drawn noise, so the per-cycle key splits are checked too."""
+    def noisy(params, latent, prev, d, key):
+        return fake_scheme(params, latent, prev, d, key) + jax.random.uniform(key, (8, 1))
+
+    env = CounterEnv(max_steps=30)
+    spec = rollout.RolloutSpec(horizon=8, e=4, num_cycles=8, translational_dims=(0,))
+    ep = rollout.make_episode(env, lambda p, o: o, noisy, lambda x: x, spec)
+    ds = jnp.array([0, 1, 2, 3, 4], jnp.int32)
+    keys = jax.random.split(jax.random.key(3), ds.shape[0])
+    many = jax.jit(jax.vmap(ep, (None, 0, 0)))({}, keys, ds)
+    one = jax.jit(ep)
+    for i, d in enumerate(ds.tolist()):
+        tr = one({}, keys[i], jnp.int32(d))
+        for name in ("actions", "chunks", "delays", "handoff", "jerk"):
+            np.testing.assert_array_equal(np.asarray(getattr(many, name))[i], np.asarray(getattr(tr, name)), name)
+    # the lanes differ: d moves the switches, and the keys the noise
+    assert not np.array_equal(np.asarray(many.actions[0]), np.asarray(many.actions[1]))
