@@ -2,6 +2,12 @@
 both workers busy (measured on 2 cores: 15.0 -> 9.0 min). Machines differ: on session 18's 2 cores the suite
 took 12.4-15.2 min, the workers equally busy, so a shorter suite needed less Kinetix compiling, not a better
 split. Session 19's 2 devices (below) and fewer duplicate Kinetix programs: 14.6 -> 12.2 min on its 2 cores.
+Session 22 (2 cores, `--durations=40`): 748.1 s in a checkout's venv (code 422ed01), and 835.5 s and 755.8 s on
+fresh clones (.ci/run) of 0968ed8 and 67f8d1f, which add one 3-s test. Summed from the durations, each worker is
+busy ~700 s. The piped Kinetix setup took 537.1 s of one worker and the level-group test 119.0 s. Run alone,
+its stages took: experts 190 s (the PPO compile alone 97.6 s), data + policies 143 s, and the sweep 110 s (67 s
+to its first cell, compile included; the env-only program's compile 38.3 s). So a shorter suite needs fewer
+distinct Kinetix/MJX programs.
 
 - Run order: the slowest files first, in this order (xdist's default, files by test count, is turned off).
   The Kinetix pipeline file (the shared `piped` run of tests/kinetix_run.py, then the level-group test) is
