@@ -349,9 +349,11 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
     out.mkdir(parents=True, exist_ok=True)
     if force:
         for s in STAGES[STAGES.index(stages[0]):]:
-            # base24_opt.ckpt too, though no later stage reads it (pipeline.opt_ckpt)
-            for a in _artifacts(run_dir, s, kp) + ([pipeline.opt_ckpt(gdir)] if s == "policies" else []):
-                a.unlink(missing_ok=True)
+            if s == "policies":
+                pipeline.remove_checkpoints(gdir)
+            else:
+                for a in _artifacts(run_dir, s, kp):
+                    a.unlink(missing_ok=True)
     book = _Stages(out / "stages.json", command)
     envs = [KinetixEnv(lv, action_noise=kp.action_noise, max_steps=kp.max_steps) for lv in kp.levels]
     env, L = envs[0], len(envs)

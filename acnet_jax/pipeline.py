@@ -120,6 +120,14 @@ def opt_ckpt(run_dir) -> pathlib.Path:
     return pathlib.Path(run_dir) / "base24_opt.ckpt"
 
 
+def remove_checkpoints(run_dir) -> None:
+    """What --force removes before retraining (train_run here, the Kinetix policies stage per level group):
+    every stage's checkpoint and base24's Adam state, so a retraining cut short leaves none of the old run."""
+    for s in STAGES:
+        _ckpt(run_dir, s).unlink(missing_ok=True)
+    opt_ckpt(run_dir).unlink(missing_ok=True)
+
+
 def save_opt(run_dir, opt: optim.AdamState, config: dict) -> pathlib.Path:
     return checkpoint.save(opt_ckpt(run_dir), {"step": opt.step, "mu": opt.mu, "nu": opt.nu}, config)
 
@@ -152,9 +160,7 @@ def train_run(p: Preset, env, run_dir, demos_fn, seed: int = 0, force: bool = Fa
     cfg = model_config(p, env)
     rc = run_config(p, cfg)
     if force:
-        for s in STAGES:
-            _ckpt(run_dir, s).unlink(missing_ok=True)
-        opt_ckpt(run_dir).unlink(missing_ok=True)
+        remove_checkpoints(run_dir)
     kdemo, k1, k2, k3, k4 = stage_keys(seed)
     timings, hist = {}, {}
 

@@ -55,6 +55,18 @@ def test_every_stage_writes_a_checkpoint_and_resumes(trained):
     assert not any("epoch" in line for line in logs)
 
 
+def test_force_removes_every_checkpoint_and_nothing_else(trained, tmp_path):
+    """--force (pipeline.remove_checkpoints): the stages' checkpoints and base24's Adam state go, the rest stays."""
+    _, run_dir, _ = trained
+    run = tmp_path / "run"
+    shutil.copytree(run_dir, run)
+    ckpts = {run / f"{s}.ckpt" for s in pipeline.STAGES} | {pipeline.opt_ckpt(run)}
+    others = {p for p in run.rglob("*") if p.is_file()} - ckpts
+    assert all(p.exists() for p in ckpts) and others  # train_summary.json at least
+    pipeline.remove_checkpoints(run)
+    assert {p for p in run.rglob("*") if p.is_file()} == others
+
+
 def test_only_the_base_stage_needs_base24_opt(trained, tmp_path):
     """A run dir with base.ckpt resumes every stage without base24_opt.ckpt (a carry may leave it out); one
     that still has to train the base says which file it lacks."""
