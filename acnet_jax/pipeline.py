@@ -116,7 +116,8 @@ def _ckpt(run_dir, name) -> pathlib.Path:
 def opt_ckpt(run_dir) -> pathlib.Path:
     """base24's Adam state, beside base24.ckpt (parameters only): only the `base` stage, which continues
     base24's training, reads it, so a run dir whose base.ckpt exists needs it no more. Apart, it can be left
-    out where size counts (2x the parameters: a device call's carry, the Kinetix results README)."""
+    out where size counts (2x the parameters: a device call's carry,
+    experiments/results/kinetix/finishing.md)."""
     return pathlib.Path(run_dir) / "base24_opt.ckpt"
 
 

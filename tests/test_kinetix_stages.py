@@ -194,7 +194,8 @@ def test_merge_entry_names_a_dir_and_maybe_its_levels(tmp_path):
 def test_kinetix_modules_import_without_the_testbed_wheels():
     """WHEELS=kinetix (experiments/gpu/wheels.sh) leaves out mujoco, mujoco-mjx, glfw, trimesh and mcap: the
     Kinetix pipeline must import without them (its stages import nothing more lazily: a tiny data + policies +
-    sweep run with them blocked ran through, session 19, results README)."""
+    sweep run with them blocked ran through, session 19, experiments/results/kinetix/finishing.md,
+    "How long a machine stays")."""
     code = """
 import importlib.abc, sys
 class Block(importlib.abc.MetaPathFinder):

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # GPU: are the policies bit-identical when trained twice, in two processes, on one GPU? The Kinetix sweep
-# resumes a cell only if the policies' fingerprint matches (results README, "When the machine is taken back");
+# resumes a cell only if the policies' fingerprint matches (experiments/results/kinetix/finishing.md, "When
+# the machine is taken back");
 # if two processes on one GPU disagree, a fresh machine will too, and resuming there never saves anything.
 #   carry [".whl", "runs/ptest"]   runs/ptest/experts: a tiny run's experts (e.g. from a CPU `--preset tiny` run)
 #   bash experiments/gpu/determinism.sh      -> $OUT/determinism/{run1,run2}/stages.json, verdict.txt

@@ -8,7 +8,8 @@ out=${KX_OUT:-runs/kinetix_out}
 new_experts() { (cd runs/kinetix 2>/dev/null && find experts -name '*.npz' -newer ../kinetix.pid 2>/dev/null); }
 # KX_CKPT=1: also a small level group's policy checkpoints, each file as $OUT/<group dir>.<name>.ckpt (a returned
 # file is at most 16 MiB: one full-size level's are 2.8-8.6 MB, base24_opt.ckpt 17 MB), to be carried to a fresh
-# machine that then only sweeps (results README). base24_opt.ckpt only while base.ckpt, its one reader, is missing.
+# machine that then only sweeps (experiments/results/kinetix/finishing.md). base24_opt.ckpt only while
+# base.ckpt, its one reader, is missing.
 ckpts() {
   [ "${KX_CKPT:-0}" = 1 ] || return 0
   for f in runs/kinetix/group_*/*.ckpt; do  # complete files only: checkpoint.save renames a hidden temp file
@@ -24,7 +25,8 @@ snap() {
   cp runs/kinetix.log "$out"/kinetix.log 2>/dev/null; tar czf $OUT/kinetix_out.tgz -C "$(dirname "$out")" "$(basename "$out")"
   e=$(new_experts); [ -n "$e" ] && tar czf $OUT/experts.tgz -C runs/kinetix $e
   # the run dir but its checkpoints and experts (kB: data.json, the finished sweep cells with their policies'
-  # fingerprint): with the experts, what a fresh machine resumes from if this one is taken back (results README)
+  # fingerprint): with the experts, what a fresh machine resumes from if this one is taken back
+  # (experiments/results/kinetix/finishing.md)
   tar czf $OUT/state.tgz -C runs --exclude='*.ckpt' --exclude=kinetix/experts kinetix 2>/dev/null
 }
 while [ ! -f runs/kinetix.rc ] && [ $t -lt $limit ]; do

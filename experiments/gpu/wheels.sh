@@ -4,7 +4,7 @@
 # session's checkout, so each session builds it once (seconds; after `make install`):  bash experiments/gpu/wheels.sh
 # WHEELS=kinetix leaves out the MuJoCo testbed's and MCAP's wheels (mujoco, mujoco-mjx, glfw, trimesh, mcap:
 # ~7.8 MB), which the Kinetix pipeline never imports, to make room in a carry for one level's checkpoints
-# (the Kinetix results README, "How long a machine stays").
+# (experiments/results/kinetix/finishing.md, "How long a machine stays").
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 pip="${PIP:-.venv/bin/pip}"

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# CPU dry run of the one-level checkpoint carry (results README "How long a machine stays", steps 2-4), through
+# CPU dry run of the one-level checkpoint carry (experiments/results/kinetix/finishing.md, steps 2-4), through
 # the GPU scripts themselves, on the tiny preset: machine A = /tmp/dryA, machine B = /tmp/dryB (fresh clones).
 # Needs the checkout's .venv (make install) and a tiny run's gears expert in runs/ptest/experts/ (`python -m
 # acnet_jax.kinetix --preset tiny --run-dir runs/ptest --out runs/ptest_out --stage experts`, ~3 min).
