@@ -137,6 +137,11 @@ def _read_csv(path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
+def levels_phrase(names) -> str:
+    """'12 levels', or '1 level (grasp_easy)': a one-level rerun's table and figures name their level."""
+    return f"{len(names)} levels" if len(names) != 1 else f"1 level ({names[0]})"
+
+
 def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, solve: dict | None, missing=()) -> str:
     """Paper Table I layout: level-mean success per d at e = max(1, d), avg over d > 0, trained share.
 
@@ -148,7 +153,7 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, solve: dict | None,
     delays = sorted(kp.delays)
     head = kw.level_mean_rows(_complete(rows, missing), lambda d: max(1, d))
     names = ks.level_names(kp)
-    out = [f"# Kinetix: success at the first episode end, mean of {len(names)} levels",
+    out = [f"# Kinetix: success at the first episode end, mean of {levels_phrase(names)}",
            "", f"H = {kp.horizon}, {kp.flow_steps} Euler steps, e = max(1, d), {kp.eval_envs} episodes per level "
            f"per cell (BID {kp.bid_eval_envs}). Each cell: ours (paper Table I). Jerk, Handoff: mean over d > 0 "
            f"of the level-mean jerk and chunk-handoff jump (acnet_jax.metrics; the paper reports success only). "
@@ -213,14 +218,14 @@ def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, solve: dict | None, 
     complete = _complete(rows, missing)
     # the grid's e > max(1, d) cells, once every level has some: a stale figure is not left behind
     if not plots.success_vs_horizon(kw.level_mean_rows(complete), out / "success_vs_horizon.png",
-                                    f"Kinetix ({len(kp.levels)} levels): success vs execution horizon, H={kp.horizon}"):
+                                    f"Kinetix ({levels_phrase(ks.level_names(kp))}): success vs execution horizon, H={kp.horizon}"):
         (out / "success_vs_horizon.png").unlink(missing_ok=True)
     head = kw.level_mean_rows(complete, lambda d: max(1, d))
     if not head:  # no headline cell complete on every level: no curve to draw (and no stale one left)
         (out / "success_vs_delay.png").unlink(missing_ok=True)
         return
     plots.success_vs_delay(head, out / "success_vs_delay.png",
-                           f"Kinetix ({len(kp.levels)} levels): success vs delay, H={kp.horizon}, e=max(1,d)")
+                           f"Kinetix ({levels_phrase(ks.level_names(kp))}): success vs delay, H={kp.horizon}, e=max(1,d)")
 
 
 def _cell(r: dict) -> tuple[str, int, int]:

@@ -219,7 +219,7 @@ def test_level_group_reproduces_its_levels_and_merges(piped, tmp_path):
     assert (timing["calls"], timing["programs"]) == (6, 1)
     rows = read_csv(tmp_path / "out_g" / "sweep.csv")
     assert {r["task"] for r in rows} == {"gears"} and len(rows) == len(read_csv(piped["out"] / "sweep.csv")) // 2
-    assert "mean of 1 levels" in (tmp_path / "out_g" / "table.md").read_text()
+    assert "mean of 1 level (gears)" in (tmp_path / "out_g" / "table.md").read_text()
 
     merged = tmp_path / "merged"
     full = kinetix.get_preset("tiny")
@@ -250,7 +250,7 @@ def test_merge_checks_its_groups(piped, tmp_path):
                   "--merge", str(grasp), "--set", "subset=grasp_easy"])
     table = (tmp_path / "m0" / "table.md").read_text()
     solve = float(read_csv(piped["out"] / "experts.csv")[1]["best_solve"])
-    assert "mean of 1 levels" in table and "Incomplete" not in table and f"| grasp_easy | {solve:.2f} |" in table
+    assert "mean of 1 level (grasp_easy)" in table and "Incomplete" not in table and f"| grasp_easy | {solve:.2f} |" in table
     # ... also from groups holding more of the preset's levels: gears' rows are left out of that table
     kinetix.main(["--preset", "tiny", "--run-dir", str(piped["run"]), "--out", str(tmp_path / "m6"),
                   "--merge", str(gears), str(grasp), "--set", "subset=grasp_easy"])
