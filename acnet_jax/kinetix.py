@@ -216,16 +216,17 @@ def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, solve: dict | None, 
     if not plot:
         return
     complete = _complete(rows, missing)
+    levels = levels_phrase(ks.level_names(kp))
     # the grid's e > max(1, d) cells, once every level has some: a stale figure is not left behind
     if not plots.success_vs_horizon(kw.level_mean_rows(complete), out / "success_vs_horizon.png",
-                                    f"Kinetix ({levels_phrase(ks.level_names(kp))}): success vs execution horizon, H={kp.horizon}"):
+                                    f"Kinetix ({levels}): success vs execution horizon, H={kp.horizon}"):
         (out / "success_vs_horizon.png").unlink(missing_ok=True)
     head = kw.level_mean_rows(complete, lambda d: max(1, d))
     if not head:  # no headline cell complete on every level: no curve to draw (and no stale one left)
         (out / "success_vs_delay.png").unlink(missing_ok=True)
         return
     plots.success_vs_delay(head, out / "success_vs_delay.png",
-                           f"Kinetix ({levels_phrase(ks.level_names(kp))}): success vs delay, H={kp.horizon}, e=max(1,d)")
+                           f"Kinetix ({levels}): success vs delay, H={kp.horizon}, e=max(1,d)")
 
 
 def _cell(r: dict) -> tuple[str, int, int]:

@@ -250,7 +250,8 @@ def test_merge_checks_its_groups(piped, tmp_path):
                   "--merge", str(grasp), "--set", "subset=grasp_easy"])
     table = (tmp_path / "m0" / "table.md").read_text()
     solve = float(read_csv(piped["out"] / "experts.csv")[1]["best_solve"])
-    assert "mean of 1 level (grasp_easy)" in table and "Incomplete" not in table and f"| grasp_easy | {solve:.2f} |" in table
+    assert "mean of 1 level (grasp_easy)" in table and "Incomplete" not in table
+    assert f"| grasp_easy | {solve:.2f} |" in table
     # ... also from groups holding more of the preset's levels: gears' rows are left out of that table
     kinetix.main(["--preset", "tiny", "--run-dir", str(piped["run"]), "--out", str(tmp_path / "m6"),
                   "--merge", str(gears), str(grasp), "--set", "subset=grasp_easy"])
