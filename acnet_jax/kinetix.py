@@ -210,8 +210,10 @@ def table_md(kp: KinetixPreset, rows: list[dict], pct: dict, solve: dict | None,
 
 def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, solve: dict | None, out: pathlib.Path,
                         missing=(), plot: bool = True) -> None:
-    rows = kw.sort_rows(kp, rows)
-    sweep.write_csv(rows, out / "sweep.csv")
+    sweep.write_csv(kw.sort_rows(kp, rows), out / "sweep.csv")
+    # table and figures from the csv's values, so that a --merge of it renders them digit for digit (a csv
+    # of 4 decimals, as before session 39, has 0.9805 for 502/512 = 0.98047: 0.981, not 0.980)
+    rows = sweep.read_csv(out / "sweep.csv")
     (out / "table.md").write_text(table_md(kp, rows, pct, solve, missing))
     if not plot:
         return

@@ -43,11 +43,12 @@ def read_csv(path) -> list[dict]:
 
 
 def write_csv(rows, path) -> None:
+    # 6 decimals: a table's 3 read back from the csv are the exact rate's (k / 512 is 0.98047, not 0.9805)
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=COLUMNS)
         w.writeheader()
         for r in rows:
-            w.writerow({k: (f"{v:.4f}" if isinstance(v, float) else v) for k, v in r.items()})
+            w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
 
 
 def trainable_pct(scheme: str, run) -> float:

@@ -202,7 +202,7 @@ def test_level_group_reproduces_its_levels_and_merges(piped, tmp_path):
         assert [x.shape[0] for x in pg] == [1] * len(pg)
         for x, y in zip(pg, pf, strict=True):
             np.testing.assert_array_equal(np.asarray(x[0]), np.asarray(y[0]), err_msg=stage)
-    # the cells' unrounded rows (sweep.csv has 4 decimals): the episodes' outcomes exactly; the smoothness
+    # the cells' unrounded rows (sweep.csv has 6 decimals): the episodes' outcomes exactly; the smoothness
     # metrics to the rounding of the d-vmapped program (measured: up to 5e-6 relative)
     one, batched = ({(c["scheme"], c["e"], c["d"]): [r for r in c["rows"] if r["task"] == "gears"]
                      for c in map(json.loads, p.read_text().splitlines())}
@@ -289,6 +289,32 @@ def test_merge_checks_its_groups(piped, tmp_path):
         kinetix.merge(full, [tmp_path], tmp_path / "m5")
     with pytest.raises(ValueError, match="subset"):
         kinetix.get_preset("tiny", ["subset=chain_lander"])
+
+
+def test_merge_of_one_output_renders_its_table_digit_for_digit(piped, tmp_path):
+    """A table re-rendered by --merge from a run's out dir equals the run's own, also for a success the csv's
+    6 decimals round across a 3-decimal boundary (0.9804996: csv 0.980500, 0.981 in both tables), and with a
+    rate of 512 episodes as exact (266/512 = 0.51953 is 0.520; 4 decimals gave 0.5195, 0.519)."""
+    kp = kinetix.get_preset("tiny")
+    rows = sweep.read_csv(piped["out"] / "sweep.csv")
+    for r in rows:
+        if r["scheme"] == "naive" and (r["d"], r["e"]) == (1, 1):
+            r["success"] = 0.9804996
+        if r["scheme"] == "naive" and (r["d"], r["e"]) == (0, 1):
+            r["success"] = 266 / 512
+    meta = json.loads((piped["out"] / "sweep_meta.json").read_text())
+    solve = {r["level"]: float(r["best_solve"]) for r in read_csv(piped["out"] / "experts.csv")}
+    run_out = tmp_path / "run_out"
+    run_out.mkdir()
+    kinetix.write_sweep_outputs(kp, rows, meta["pct"], solve, run_out, plot=False)
+    shutil.copy(piped["out"] / "sweep_meta.json", run_out)
+    shutil.copy(piped["out"] / "experts.csv", run_out)
+    assert kinetix.merge(kp, [run_out], tmp_path / "merged") == []
+    table = (run_out / "table.md").read_text()
+    assert (tmp_path / "merged" / "table.md").read_text() == table
+    naive = [ln for ln in table.splitlines() if ln.startswith("| Naive Async")][0]
+    assert naive.split("|")[3].strip().startswith("0.981")  # d = 1, as its csv row reads
+    assert naive.split("|")[2].strip().startswith("0.520")  # d = 0
 
 
 def test_screen_substitutes_then_the_chosen_group(piped, tmp_path, monkeypatch, capsys):
