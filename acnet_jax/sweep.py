@@ -43,7 +43,8 @@ def read_csv(path) -> list[dict]:
 
 
 def write_csv(rows, path) -> None:
-    # 6 decimals: a table's 3 read back from the csv are the exact rate's (k / 512 is 0.98047, not 0.9805)
+    # 6 decimals, so that a table drawn from the csv (3 decimals) shows the exact rates' digits: 266/512 is
+    # 0.519531 here and 0.520 in the table, where 4 decimals gave 0.5195 and 0.519
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=COLUMNS)
         w.writeheader()
