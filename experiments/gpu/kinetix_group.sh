@@ -21,7 +21,8 @@ else
   # its group, kinetix_stages.level_keys)
   subset=${KX_SUBSET:-$(python3 -c "from acnet_jax.kinetix_stages import LEVELS; print(','.join(LEVELS[$size * $n: $size * ($n + 1)]))")}
   [ -n "$subset" ] || { echo "group $n of size $size is past the last level"; exit 1; }
-  args="--set subset=$subset"
+  # KX_SET="name=value ..." adds preset knobs, e.g. KX_SET=sweep_budget_s=700 for a one-level sweep in one go
+  args="--set subset=$subset ${KX_SET:-}"
 fi
 # WATCH_S < the run's length returns early with a snapshot (a machine taken back mid-call returns nothing);
 # follow with `KX_OUT=runs/kinetix_gN bash experiments/gpu/watch.sh S` calls within the 30 s idle window.
