@@ -14,6 +14,7 @@ ckpts() {
   [ "${KX_CKPT:-0}" = 1 ] || return 0
   for f in runs/kinetix/group_*/*.ckpt; do  # complete files only: checkpoint.save renames a hidden temp file
     [ -f "$f" ] || continue
+    [ "$f" -nt runs/kinetix.pid ] || continue  # this run's only: $OUT takes 8 files (an earlier group's fill it)
     d=$(dirname "$f"); n=$(basename "$f")
     [ "$n" = base24_opt.ckpt ] && [ -f "$d/base.ckpt" ] && { rm -f "$OUT/$(basename "$d").$n"; continue; }
     if [ "$(stat -c %s "$f")" -le $((16 * 1024 * 1024)) ]; then cp -u "$f" "$OUT/$(basename "$d").$n"  # -u: once per file
