@@ -214,7 +214,7 @@ def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, solve: dict | None, 
     # table and figures from the csv's values, so that a --merge of it renders them digit for digit (a csv
     # of 4 decimals, as before session 39, has 0.9805 for 502/512 = 0.98047: 0.981, not 0.980)
     rows = sweep.read_csv(out / "sweep.csv")
-    (out / "table.md").write_text(table_md(kp, rows, pct, solve, missing))
+    sweep.write_text_atomic(out / "table.md", table_md(kp, rows, pct, solve, missing))
     if not plot:
         return
     complete = _complete(rows, missing)
@@ -458,8 +458,8 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
         pct = {s: sweep.trainable_pct(s, run_obj) for s in kg.schemes}
 
         def put_meta(text: str):  # run dir (resume state) and out dir (what --merge reads)
-            meta_path.write_text(text)
-            (out / "sweep_meta.json").write_text(text)
+            sweep.write_text_atomic(meta_path, text)
+            sweep.write_text_atomic(out / "sweep_meta.json", text)
 
         if csv_path.exists():
             _check_json_config(meta_path, cfg)
