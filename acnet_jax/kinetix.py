@@ -55,6 +55,7 @@ import argparse
 import concurrent.futures
 import csv
 import dataclasses
+import io
 import json
 import pathlib
 import sys
@@ -126,10 +127,28 @@ def parse_stages(text: str) -> list[str]:
 
 
 def _write_rows_csv(rows: list[dict], path) -> None:
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    sweep.write_text_atomic(path, buf.getvalue())
+
+
+def _read_cells(path: pathlib.Path, log=print) -> list[dict]:
+    """sweep_cells.jsonl's finished cells, one JSON line each (appended as they finish). A run stopped in the
+    middle of an append leaves a torn last line: that cell is dropped, and the file rewritten without it so
+    that the next append starts on a line of its own. A bad line before the last one is corruption: refused."""
+    lines = path.read_text().splitlines()
+    cells = []
+    for i, line in enumerate(lines):
+        try:
+            cells.append(json.loads(line))
+        except json.JSONDecodeError as e:
+            if i < len(lines) - 1:
+                raise ValueError(f"{path}: line {i + 1} is not a sweep cell (corrupt file?): {e}") from None
+            log(f"[sweep] {path}: dropped its torn last line (a run stopped mid-write); that cell is swept again")
+            sweep.write_text_atomic(path, "".join(ln + "\n" for ln in lines[:-1]))
+    return cells
 
 
 def _read_csv(path) -> list[dict]:
@@ -322,7 +341,7 @@ class _Stages:
         self.data[stage] = {"command": self.command, "device": prov["device"], "num_devices": prov["num_devices"],
                             "commit": prov["commit"], "jax": prov["jax"], "date": prov["date"],
                             "wall_s": round(wall_s, 2), **info}
-        self.path.write_text(json.dumps(self.data, indent=2))
+        sweep.write_text_atomic(self.path, json.dumps(self.data, indent=2))
 
 
 def _artifacts(run_dir: pathlib.Path, stage: str, kp: KinetixPreset) -> list[pathlib.Path]:
@@ -419,7 +438,8 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                 if not np.allclose(old["obs_mean"], report["obs_mean"], rtol=1e-4, atol=1e-5):
                     log(f"[data] warning: regenerated data differ from {data_path} (another device?)")
             else:
-                data_path.write_text(json.dumps({"config": kg.stage_config("data"), "report": report}, indent=2))
+                sweep.write_text_atomic(data_path, json.dumps({"config": kg.stage_config("data"), "report": report},
+                                                              indent=2))
                 book.record("data", time.perf_counter() - t, compile_s=report["compile_s"],
                             env_steps=report["env_steps"], env_steps_per_s=report["env_steps_per_s"],
                             dataset_gb=report["bytes"] / 2**30)
@@ -464,15 +484,14 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
         if csv_path.exists():
             _check_json_config(meta_path, cfg)
             rows, missing = sweep.read_csv(csv_path), []
-            (out / "sweep_meta.json").write_text(meta_path.read_text())
+            sweep.write_text_atomic(out / "sweep_meta.json", meta_path.read_text())
             did["sweep"] = "resumed"
         else:
             # a finished cell holds only for the policies it was swept with: on a fresh machine (cells carried
             # back, policies retrained) it is reused only if training reproduced them bit for bit
             done, stale = {}, set()
             if cells_path.exists():
-                for line in cells_path.read_text().splitlines():
-                    c = json.loads(line)
+                for c in _read_cells(cells_path, log):
                     if c["config"] == json.loads(json.dumps(cfg)) and "d" in c:
                         if c.get("policies") == fp:
                             done[(c["scheme"], c["e"], c["d"])] = c["rows"]
@@ -542,7 +561,7 @@ def screen_substitutes(kp: KinetixPreset, run_dir, out_dir, log=print, command: 
     chosen = ks.choose_substitutes(best)
     result = {"chosen": chosen, "best_solve": best, "levels": list(SHIPPED_LEVELS) + list(chosen.values()),
               "flag_solve": kp.flag_solve}
-    (pathlib.Path(out_dir) / "substitutes.json").write_text(json.dumps(result, indent=2))
+    sweep.write_text_atomic(pathlib.Path(out_dir) / "substitutes.json", json.dumps(result, indent=2))
     log("[substitutes] " + ", ".join(f"{rtc} -> {lv} ({best[lv]:.2f})" for rtc, lv in chosen.items()))
     return result
 

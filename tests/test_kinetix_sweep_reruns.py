@@ -9,6 +9,8 @@ waits for it).
 import json
 import shutil
 
+import pytest
+
 from acnet_jax import kinetix
 from acnet_jax import kinetix_sweep as kw
 from tests.kinetix_run import read_csv
@@ -79,3 +81,23 @@ def test_sweep_resumes_only_cells_of_the_same_policies(piped, tmp_path):
     c2 = (cells[2]["scheme"], cells[2]["e"], cells[2]["d"])
     assert {(r["scheme"], int(r["e"]), int(r["d"]) if r["scheme"] != "sync" else 0)
             for r in read_csv(tmp_path / "out" / "sweep.csv")} == {(c["scheme"], c["e"], c["d"]) for c in cells} - {c2}
+
+
+def test_sweep_resumes_past_a_torn_last_cell(piped, tmp_path):
+    """A run stopped mid-append leaves half a line at the end of sweep_cells.jsonl: the finished cells resume,
+    the torn one is dropped (and swept again), and the file is rewritten whole; a bad line before the last is
+    refused by file and line."""
+    run_dir = tmp_path / "run"
+    shutil.copytree(piped["run"], run_dir)
+    (run_dir / "sweep.csv").unlink()
+    (run_dir / "sweep_meta.json").unlink()
+    cells = (run_dir / "sweep_cells.jsonl").read_text().splitlines()
+    (run_dir / "sweep_cells.jsonl").write_text("".join(c + "\n" for c in cells[:6]) + cells[6][:40])
+    kp = kinetix.get_preset("tiny", ["sweep_budget_s=1e-9", "env_bench_steps=0"])  # no new cell: only resumes
+    logs = []
+    assert kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)["sweep"] == "partial (1 cells left)"
+    assert any("dropped its torn last line" in ln for ln in logs) and any("resuming: 6 cells" in ln for ln in logs)
+    assert (run_dir / "sweep_cells.jsonl").read_text() == "".join(c + "\n" for c in cells[:6])
+    (run_dir / "sweep_cells.jsonl").write_text(cells[0][:40] + "\n" + "".join(c + "\n" for c in cells[1:]))
+    with pytest.raises(ValueError, match=r"sweep_cells.jsonl: line 1 is not a sweep cell"):
+        kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)

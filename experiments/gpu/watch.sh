@@ -14,8 +14,10 @@ ckpts() {
   [ "${KX_CKPT:-0}" = 1 ] || return 0
   for f in runs/kinetix/group_*/*.ckpt; do  # complete files only: checkpoint.save renames a hidden temp file
     [ -f "$f" ] || continue
-    [ "$f" -nt runs/kinetix.pid ] || continue  # this run's only: $OUT takes 8 files (an earlier group's fill it)
     d=$(dirname "$f"); n=$(basename "$f")
+    # the running pipeline's group only (a file of it written since its start): $OUT takes 8 files, and an
+    # earlier level's on a warm machine would crowd out this one's outputs
+    [ -n "$(find "$d" -newer runs/kinetix.pid -print -quit)" ] || continue
     [ "$n" = base24_opt.ckpt ] && [ -f "$d/base.ckpt" ] && { rm -f "$OUT/$(basename "$d").$n"; continue; }
     if [ "$(stat -c %s "$f")" -le $((16 * 1024 * 1024)) ]; then cp -u "$f" "$OUT/$(basename "$d").$n"  # -u: once per file
     else echo "watch: $f is over the 16 MiB a returned file may be: not returned"; fi
