@@ -20,11 +20,12 @@ import hashlib
 import json
 import os
 import pathlib
-import tempfile
 import zipfile
 
 import jax.numpy as jnp
 import numpy as np
+
+from acnet_jax import atomic_file
 
 FORMAT_VERSION = 1
 _META_KEY = "__meta__"
@@ -131,20 +132,8 @@ def save(path, params, config: dict, norm_stats: dict | None = None, extra: dict
     payload[_META_KEY] = np.frombuffer(meta_bytes, np.uint8)
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **payload)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; checkpoints should be shareable like normal files
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_file.atomic_open(path, "wb") as f:
+        np.savez(f, **payload)
     _fsync_dir(path.parent)  # make the rename itself durable
     return path
 

@@ -64,7 +64,7 @@ import time
 import jax
 import numpy as np
 
-from acnet_jax import checkpoint, pipeline, plots, sweep
+from acnet_jax import atomic_file, checkpoint, pipeline, plots, sweep
 from acnet_jax import kinetix_stages as ks
 from acnet_jax import kinetix_sweep as kw
 from acnet_jax.kinetix_stages import STAGES, KinetixPreset
@@ -131,7 +131,7 @@ def _write_rows_csv(rows: list[dict], path) -> None:
     w = csv.DictWriter(buf, fieldnames=list(rows[0]))
     w.writeheader()
     w.writerows(rows)
-    sweep.write_text_atomic(path, buf.getvalue())
+    atomic_file.write_text(path, buf.getvalue())
 
 
 def _read_cells(path: pathlib.Path, log=print) -> list[dict]:
@@ -147,7 +147,7 @@ def _read_cells(path: pathlib.Path, log=print) -> list[dict]:
             if i < len(lines) - 1:
                 raise ValueError(f"{path}: line {i + 1} is not a sweep cell (corrupt file?): {e}") from None
             log(f"[sweep] {path}: dropped its torn last line (a run stopped mid-write); that cell is swept again")
-            sweep.write_text_atomic(path, "".join(ln + "\n" for ln in lines[:-1]))
+            atomic_file.write_text(path, "".join(ln + "\n" for ln in lines[:-1]))
     return cells
 
 
@@ -233,7 +233,7 @@ def write_sweep_outputs(kp: KinetixPreset, rows, pct: dict, solve: dict | None, 
     # table and figures from the csv's values, so that a --merge of it renders them digit for digit (a csv
     # of 4 decimals, as before session 39, has 0.9805 for 502/512 = 0.98047: 0.981, not 0.980)
     rows = sweep.read_csv(out / "sweep.csv")
-    sweep.write_text_atomic(out / "table.md", table_md(kp, rows, pct, solve, missing))
+    atomic_file.write_text(out / "table.md", table_md(kp, rows, pct, solve, missing))
     if not plot:
         return
     complete = _complete(rows, missing)
@@ -341,7 +341,7 @@ class _Stages:
         self.data[stage] = {"command": self.command, "device": prov["device"], "num_devices": prov["num_devices"],
                             "commit": prov["commit"], "jax": prov["jax"], "date": prov["date"],
                             "wall_s": round(wall_s, 2), **info}
-        sweep.write_text_atomic(self.path, json.dumps(self.data, indent=2))
+        atomic_file.write_text(self.path, json.dumps(self.data, indent=2))
 
 
 def _artifacts(run_dir: pathlib.Path, stage: str, kp: KinetixPreset) -> list[pathlib.Path]:
@@ -438,8 +438,8 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                 if not np.allclose(old["obs_mean"], report["obs_mean"], rtol=1e-4, atol=1e-5):
                     log(f"[data] warning: regenerated data differ from {data_path} (another device?)")
             else:
-                sweep.write_text_atomic(data_path, json.dumps({"config": kg.stage_config("data"), "report": report},
-                                                              indent=2))
+                atomic_file.write_text(data_path, json.dumps({"config": kg.stage_config("data"), "report": report},
+                                                             indent=2))
                 book.record("data", time.perf_counter() - t, compile_s=report["compile_s"],
                             env_steps=report["env_steps"], env_steps_per_s=report["env_steps_per_s"],
                             dataset_gb=report["bytes"] / 2**30)
@@ -478,13 +478,13 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
         pct = {s: sweep.trainable_pct(s, run_obj) for s in kg.schemes}
 
         def put_meta(text: str):  # run dir (resume state) and out dir (what --merge reads)
-            sweep.write_text_atomic(meta_path, text)
-            sweep.write_text_atomic(out / "sweep_meta.json", text)
+            atomic_file.write_text(meta_path, text)
+            atomic_file.write_text(out / "sweep_meta.json", text)
 
         if csv_path.exists():
             _check_json_config(meta_path, cfg)
             rows, missing = sweep.read_csv(csv_path), []
-            sweep.write_text_atomic(out / "sweep_meta.json", meta_path.read_text())
+            atomic_file.write_text(out / "sweep_meta.json", meta_path.read_text())
             did["sweep"] = "resumed"
         else:
             # a finished cell holds only for the policies it was swept with: on a fresh machine (cells carried
@@ -561,7 +561,7 @@ def screen_substitutes(kp: KinetixPreset, run_dir, out_dir, log=print, command: 
     chosen = ks.choose_substitutes(best)
     result = {"chosen": chosen, "best_solve": best, "levels": list(SHIPPED_LEVELS) + list(chosen.values()),
               "flag_solve": kp.flag_solve}
-    sweep.write_text_atomic(pathlib.Path(out_dir) / "substitutes.json", json.dumps(result, indent=2))
+    atomic_file.write_text(pathlib.Path(out_dir) / "substitutes.json", json.dumps(result, indent=2))
     log("[substitutes] " + ", ".join(f"{rtc} -> {lv} ({best[lv]:.2f})" for rtc, lv in chosen.items()))
     return result
 

@@ -29,13 +29,14 @@ import json
 import math
 import os
 import pathlib
-import tempfile
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 from mcap.reader import make_reader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
+
+from acnet_jax import atomic_file
 
 try:  # zstd is Foxglove's usual chunk compression; fall back to none where the codec is missing.
     import zstandard  # noqa: F401
@@ -231,21 +232,8 @@ def write_mcap(
 
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    # Temp file in the target directory so os.replace is an atomic rename on the same filesystem.
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            _write(f, eps, meta, ep_meta, dt)
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual file mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with atomic_file.atomic_open(path, "wb") as f:
+        _write(f, eps, meta, ep_meta, dt)
     return path
 
 

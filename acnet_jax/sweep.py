@@ -9,16 +9,14 @@ import csv
 import io
 import json
 import math
-import os
 import pathlib
 import sys
-import tempfile
 import time
 
 import jax
 import numpy as np
 
-from acnet_jax import deploy, pipeline, plots, presets, schedule
+from acnet_jax import atomic_file, deploy, pipeline, plots, presets, schedule
 
 COLUMNS = ["benchmark", "task", "scheme", "d", "e", "H", "episodes", "success", "success_se", "jerk",
            "handoff_jump", "mean_length"]
@@ -45,21 +43,6 @@ def read_csv(path) -> list[dict]:
         return [{k: (v if k in strs else int(v) if k in ints else float(v)) for k, v in r.items()} for r in reader]
 
 
-def write_text_atomic(path, text: str) -> None:
-    """Write through a temp file and a rename, so that a reader (a snapshot's tar, --merge) or a kill mid-write
-    sees the old file or the new one, never a truncated one (session 40's snapshot caught a 0-byte sweep.csv)."""
-    path = pathlib.Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_csv(rows, path) -> None:
     # 6 decimals, so that a table drawn from the csv (3 decimals) shows the exact rates' digits: 266/512 is
     # 0.519531 here and 0.520 in the table, where 4 decimals gave 0.5195 and 0.519
@@ -68,7 +51,7 @@ def write_csv(rows, path) -> None:
     w.writeheader()
     for r in rows:
         w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
-    write_text_atomic(path, buf.getvalue())
+    atomic_file.write_text(path, buf.getvalue())
 
 
 def trainable_pct(scheme: str, run) -> float:
