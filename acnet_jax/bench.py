@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from acnet_jax import data, deploy, optim, pipeline, plots, presets, schemes, train
+from acnet_jax import atomic_file, data, deploy, optim, pipeline, plots, presets, schemes, train
 
 
 def _timeit(fn, *args, warmup: int = 3, reps: int = 30) -> dict:
@@ -146,7 +146,7 @@ def main(argv=None) -> None:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     plat = jax.devices()[0].platform
-    (out / f"{args.preset}_{plat}.json").write_text(json.dumps(res, indent=2))
+    atomic_file.write_text(out / f"{args.preset}_{plat}.json", json.dumps(res, indent=2))
     plots.jerk_traces({s: traces[s] for s in ("naive", "rtc", "acnet") if s in traces}, p.e, d,
                       out / f"{args.preset}_{plat}_jerk.png", f"bench {args.preset}: jerk, d={d} (episode 0)")
     print(f"wrote {out / f'{args.preset}_{plat}.json'}")

@@ -18,7 +18,7 @@ import jax
 import numpy as np
 
 from acnet_jax import acnet as acnet_lib
-from acnet_jax import checkpoint, data, optim, train
+from acnet_jax import atomic_file, checkpoint, data, optim, train
 from acnet_jax.config import ModelConfig, to_dict
 from acnet_jax.presets import Preset
 
@@ -213,7 +213,7 @@ def train_run(p: Preset, env, run_dir, demos_fn, seed: int = 0, force: bool = Fa
     summary = {"config": rc, "provenance": provenance(), "demos": {"episodes": p.demos, "chunks": ds.size,
                "expert_success": demo_success}, "timings_s": timings, "params": run.param_report(),
                "final_loss": {k: (v[-1]["loss"] if v else None) for k, v in hist.items()}}
-    (run_dir / "train_summary.json").write_text(json.dumps(summary, indent=2))
+    atomic_file.write_text(run_dir / "train_summary.json", json.dumps(summary, indent=2))
     return summary
 
 

@@ -8,6 +8,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from acnet_jax import atomic_file  # noqa: E402
+
 STYLE = {"sync": ("k", ":"), "naive": ("tab:red", "-"), "rtc": ("tab:blue", "-"), "rtc_hard": ("tab:cyan", "--"),
          "bid": ("tab:purple", "-"), "training_rtc": ("tab:orange", "-"), "acnet": ("tab:green", "-"),
          "acnet_rtc": ("tab:olive", "--"), "naive_base24": ("tab:brown", "--")}
@@ -32,8 +34,7 @@ def success_vs_delay(rows: list[dict], path, title: str, style: dict | None = No
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def success_vs_horizon(rows: list[dict], path, title: str, style: dict | None = None) -> bool:
@@ -63,8 +64,7 @@ def success_vs_horizon(rows: list[dict], path, title: str, style: dict | None = 
     axes[0][-1].legend(fontsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path)
     return True
 
 
@@ -88,5 +88,12 @@ def jerk_traces(traces: dict, e: int, d: int, path, title: str, steps: int = 50)
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    _save(fig, path)
+
+
+def _save(fig, path) -> None:
+    """The figure goes out whole or not at all (a plot cut off mid-write would still open, blank in part)."""
+    path = str(path)
+    with atomic_file.atomic_open(path, "wb") as f:
+        fig.savefig(f, dpi=130, format=path.rsplit(".", 1)[-1])
     plt.close(fig)

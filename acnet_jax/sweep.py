@@ -112,7 +112,7 @@ def run_sweep(p, env, run, out_dir, seed=0, mcap=False, mcap_episodes=3, log=pri
                 f"handoff {r['handoff_jump']:.4f}  ({done}/{cells}, {el:.0f}s, ETA {el / done * (cells - done):.0f}s)")
     write_csv(rows, out / "sweep.csv")
     table = table_md(rows, run, p.delays)
-    (out / "table.md").write_text(table)
+    atomic_file.write_text(out / "table.md", table)
     plots.success_vs_delay(rows, out / "success_vs_delay.png",
                            f"{p.benchmark}: success vs delay (H={H}, e={e}, {p.eval_envs} episodes/cell)")
     # Jerk traces at a delay that leaves part of each cycle undelayed (the paper: d = 10 of e = 25).
@@ -178,7 +178,7 @@ def main(argv=None) -> None:
     meta = {"command": "python -m acnet_jax.sweep " + " ".join(sys.argv[1:] if argv is None else argv),
             "provenance": pipeline.provenance(), "wall_s": time.perf_counter() - t0,
             "params": run.param_report(), "preset": args.preset, "eval_envs": p.eval_envs}
-    (out / "sweep_meta.json").write_text(json.dumps(meta, indent=2))
+    atomic_file.write_text(out / "sweep_meta.json", json.dumps(meta, indent=2))
     print((out / "table.md").read_text())
 
 

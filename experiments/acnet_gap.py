@@ -30,7 +30,7 @@ import jax
 import numpy as np
 
 from acnet_jax import acnet as acnet_lib
-from acnet_jax import checkpoint, deploy, pipeline, plots, presets, sweep, train
+from acnet_jax import atomic_file, checkpoint, deploy, pipeline, plots, presets, sweep, train
 
 VARIANTS = ("naive@base24", "naive@base32", "acnet8@base24", "acnet24@base24", "acnet8@base32")
 STYLE = {"naive@base24": ("tab:red", "--"), "naive@base32": ("tab:red", "-"), "acnet8@base24": ("tab:green", "-"),
@@ -132,13 +132,13 @@ def main(argv=None) -> None:
     rows = sweep_variants(p, env, tv["run"], tv["policies"], args.seed)
     out.mkdir(parents=True, exist_ok=True)
     sweep.write_csv(rows, out / "sweep.csv")
-    (out / "table.md").write_text(table_md(rows, p.delays, hist))
+    atomic_file.write_text(out / "table.md", table_md(rows, p.delays, hist))
     title = f"{p.benchmark}: ACNet vs naive, which base (H={p.horizon}, e={p.e}, {p.eval_envs} ep/cell)"
     plots.success_vs_delay(rows, out / "success_vs_delay.png", title, STYLE)
     meta = {"command": "python experiments/acnet_gap.py " + " ".join(sys.argv[1:] if argv is None else argv),
             "provenance": pipeline.provenance(), "wall_s": time.perf_counter() - t0, "preset": args.preset,
             "eval_envs": p.eval_envs, "history": hist}
-    (out / "meta.json").write_text(json.dumps(meta, indent=2))
+    atomic_file.write_text(out / "meta.json", json.dumps(meta, indent=2))
     print((out / "table.md").read_text())
 
 

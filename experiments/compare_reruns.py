@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import argparse
 import math
-import pathlib
 
-from acnet_jax import sweep
+from acnet_jax import atomic_file, sweep
 
 
 def headline(path) -> dict:
@@ -78,7 +77,7 @@ def main(argv=None) -> None:
     md = table_md(compare(a, b), args.names, args.vs)
     print(md, end="")
     if args.out:
-        pathlib.Path(args.out).write_text(md)
+        atomic_file.write_text(args.out, md)
 
 
 if __name__ == "__main__":

@@ -1,5 +1,9 @@
 """Figures (acnet_jax/plots.py): each writes a readable PNG, and the grid figure is drawn only for a grid."""
+import os
+
+import matplotlib.figure
 import matplotlib.image as mpimg
+import pytest
 
 from acnet_jax import plots
 
@@ -29,3 +33,21 @@ def test_success_vs_delay_writes_png(tmp_path):
     path = tmp_path / "s.png"
     plots.success_vs_delay(_headline(), path, "t")
     assert mpimg.imread(path).shape[2] in (3, 4)
+
+
+def test_a_failed_plot_leaves_the_last_png_whole(tmp_path, monkeypatch):
+    path = tmp_path / "s.png"
+    plots.success_vs_delay(_headline(), path, "t")
+    before = path.read_bytes()
+
+    def half_then_fail(self, fname, **kw):  # a write cut off part way (disk full, a killed run)
+        f = open(fname, "wb") if isinstance(fname, (str, os.PathLike)) else fname
+        f.write(before[:100])
+        f.flush()
+        raise OSError("disk full")
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", half_then_fail)
+    with pytest.raises(OSError, match="disk full"):
+        plots.success_vs_delay(_headline(("naive",)), path, "t")
+    assert path.read_bytes() == before  # savefig(path) in place would have left 100 bytes of PNG
+    assert [p.name for p in tmp_path.iterdir()] == ["s.png"]  # no temp file left behind
