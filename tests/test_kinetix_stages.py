@@ -100,6 +100,15 @@ def test_expert_keys_are_per_level():
     assert not np.array_equal(data(two[:2]), data(one)) and not np.array_equal(data(two[0]), data(two[1]))
 
 
+def test_more_ppo_seeds_keep_the_first_ones():
+    """ppo_seeds=4 trains each level's two ppo_seeds=2 experts plus two more (a retry for a level whose two
+    experts failed; experiments/results/kinetix/ppo_seeds_cpu/). Needs JAX's threefry_partitionable split."""
+    key = jax.random.key(3)
+    keys = {s: ks.expert_keys(key, kinetix.get_preset("tiny", [f"ppo_seeds={s}", "keep_experts=1"])) for s in (2, 4)}
+    per_level = {s: np.asarray(jax.random.key_data(k)).reshape(2, s, -1) for s, k in keys.items()}  # 2 levels
+    np.testing.assert_array_equal(per_level[4][:, :2], per_level[2])
+
+
 def test_experts_one_file_per_level(tmp_path):
     """save_experts writes a file per level; load_experts stacks any of them in the asked order and names
     what is missing or stale."""
