@@ -92,7 +92,7 @@ def jerk_traces(traces: dict, e: int, d: int, path, title: str, steps: int = 50)
 
 
 def _save(fig, path) -> None:
-    """The figure goes out whole or not at all (a plot cut off mid-write would still open, blank in part)."""
+    """The figure goes out whole or not at all: a PNG cut off mid-write (a killed run, a full disk) is broken."""
     path = str(path)
     with atomic_file.atomic_open(path, "wb") as f:
         fig.savefig(f, dpi=130, format=path.rsplit(".", 1)[-1])
