@@ -55,7 +55,6 @@ import argparse
 import concurrent.futures
 import csv
 import dataclasses
-import io
 import json
 import pathlib
 import sys
@@ -127,11 +126,10 @@ def parse_stages(text: str) -> list[str]:
 
 
 def _write_rows_csv(rows: list[dict], path) -> None:
-    buf = io.StringIO(newline="")
-    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-    w.writeheader()
-    w.writerows(rows)
-    atomic_file.write_text(path, buf.getvalue())
+    with atomic_file.atomic_open(path) as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
 
 
 def _read_cells(path: pathlib.Path, log=print) -> list[dict]:

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import io
 import json
 import math
 import pathlib
@@ -46,12 +45,11 @@ def read_csv(path) -> list[dict]:
 def write_csv(rows, path) -> None:
     # 6 decimals, so that a table drawn from the csv (3 decimals) shows the exact rates' digits: 266/512 is
     # 0.519531 here and 0.520 in the table, where 4 decimals gave 0.5195 and 0.519
-    buf = io.StringIO(newline="")
-    w = csv.DictWriter(buf, fieldnames=COLUMNS)
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
-    atomic_file.write_text(path, buf.getvalue())
+    with atomic_file.atomic_open(path) as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
 
 
 def trainable_pct(scheme: str, run) -> float:
