@@ -1,7 +1,7 @@
 """Files written whole or not at all: a temp file beside the target, fsynced, then renamed over it.
 
 A reader (a device snapshot's tar, a resume, --merge) or a crash mid-write sees the old file or the new one,
-never a part of one. Checkpoints, MCAP logs, the sweeps' files, figures and the other result files
+never a part of one; the directory is fsynced after the rename so that the rename, too, survives a crash. Checkpoints, MCAP logs, the sweeps' files, figures and the other result files
 all write through here.
 """
 from __future__ import annotations
@@ -28,6 +28,21 @@ def atomic_open(path, mode: str = "w"):
     except BaseException:
         pathlib.Path(tmp).unlink(missing_ok=True)
         raise
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(d: pathlib.Path) -> None:
+    """Make a rename in `d` durable (the new name lives in the directory's own data)."""
+    try:
+        fd = os.open(d, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # some filesystems don't support fsync on directories
+    finally:
+        os.close(fd)
 
 
 def write_text(path, text: str) -> None:

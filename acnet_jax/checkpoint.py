@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import pathlib
 import zipfile
 
@@ -133,22 +132,8 @@ def save(path, params, config: dict, norm_stats: dict | None = None, extra: dict
 
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_file.atomic_open(path, "wb") as f:
-        np.savez(f, **payload)
-    _fsync_dir(path.parent)  # make the rename itself durable
+        np.savez(f, **payload)  # atomic_open fsyncs the directory too: the rename is durable
     return path
-
-
-def _fsync_dir(d: pathlib.Path) -> None:
-    try:
-        fd = os.open(d, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass  # some filesystems don't support fsync on directories
-    finally:
-        os.close(fd)
 
 
 # ---- load ----------------------------------------------------------------------------
