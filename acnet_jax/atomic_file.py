@@ -1,8 +1,8 @@
 """Files written whole or not at all: a temp file beside the target, fsynced, then renamed over it.
 
 A reader (a device snapshot's tar, a resume, --merge) or a crash mid-write sees the old file or the new one,
-never a part of one; the directory is fsynced after the rename so that the rename, too, survives a crash. Checkpoints, MCAP logs, the sweeps' files, figures and the other result files
-all write through here.
+never a part of one; the directory is fsynced after the rename so that the rename, too, survives a crash.
+Checkpoints, MCAP logs, the sweeps' files, figures and the other result files all write through here.
 """
 from __future__ import annotations
 
