@@ -7,7 +7,12 @@ fresh clones (.ci/run) of 0968ed8 and 67f8d1f, which add one 3-s test. Summed fr
 busy ~700 s. The piped Kinetix setup took 537.1 s of one worker and the level-group test 119.0 s. Run alone,
 its stages took: experts 190 s (the PPO compile alone 97.6 s), data + policies 143 s, and the sweep 110 s (67 s
 to its first cell, compile included; the env-only program's compile 38.3 s). So a shorter suite needs fewer
-distinct Kinetix/MJX programs.
+distinct Kinetix/MJX programs. Session 43 (2 cores, code e694b20, `--durations=60`): 793.9 s for 195 tests in
+a checkout's venv, 829.0 s on a fresh clone of d188412; the piped setup 582.0 s, the level-group test 123.4 s,
+the 60 longest summed: 734 s in the pipeline file, 748 s in the rest. Alone on the same machine the tiny
+pipeline (`python -m acnet_jax.kinetix --preset tiny`, 2 CPU devices) took 351 s wall, 545 s of CPU (experts 147 s with
+the PPO compile 90.3 s, data 35 s, policies 63 s, sweep 76 s with the env-only compile 30.6 s) and
+tests/test_e2e_testbed.py 169.7 s: each ~1.6-1.7x slower beside the other worker, as the cores are shared.
 
 - Run order: the slowest files first, in this order (xdist's default, files by test count, is turned off).
   The Kinetix pipeline file (the shared `piped` run of tests/kinetix_run.py, then the level-group test) is
