@@ -10,12 +10,12 @@ to its first cell, compile included; the env-only program's compile 38.3 s). So 
 distinct Kinetix/MJX programs. Session 43 (2 cores, code e694b20, `--durations=60`): 793.9 s for 195 tests in
 a checkout's venv, 829.0 s on a fresh clone of d188412; the piped setup 582.0 s, the level-group test 123.4 s,
 the 60 longest summed: 734 s in the pipeline file, 748 s in the rest. Alone on the same machine the tiny
-pipeline (`python -m acnet_jax.kinetix --preset tiny`, 2 CPU devices) took 351 s wall, 545 s of CPU (experts 147 s with
-the PPO compile 90.3 s, data 35 s, policies 63 s, sweep 76 s with the env-only compile 30.6 s) and
+pipeline (`python -m acnet_jax.kinetix --preset tiny`, 2 CPU devices) took 351 s wall, 545 s of CPU (experts
+147 s with the PPO compile 90.3 s, data 35 s, policies 63 s, sweep 76 s with the env-only compile 30.6 s) and
 tests/test_e2e_testbed.py 169.7 s: each ~1.6-1.7x slower beside the other worker, as the cores are shared.
 Session 44 (2 cores, a checkout's venv, code 241f4e6, `--durations=80`): 844.7 s for 195 tests; the piped
-setup 620.6 s, the level-group test 113.0 s, the 80 longest summed 773.8 s in the pipeline file and 833.1 s
-in the rest; tests/test_model_acnet.py alone (`-n 0`) 93.4 s.
+setup 620.6 s, the level-group test 113.0 s, the 80 longest summed 773.8 s in the pipeline file and 833.1 s in
+the rest; tests/test_model_acnet.py alone (`-n 0`) 93.4 s; a fresh clone of fcc6b49 (.ci/run) 776.6 s.
 
 - Run order: the slowest files first, in this order (xdist's default, files by test count, is turned off).
   The Kinetix pipeline file (the shared `piped` run of tests/kinetix_run.py, then the level-group test) is
