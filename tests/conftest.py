@@ -1,21 +1,12 @@
 """Session setup for `make test` (pytest -n 2 --dist loadfile on 2 cores): it cuts the suite's CPU time and keeps
-both workers busy (measured on 2 cores: 15.0 -> 9.0 min). Machines differ: on session 18's 2 cores the suite
-took 12.4-15.2 min, the workers equally busy, so a shorter suite needed less Kinetix compiling, not a better
-split. Session 19's 2 devices (below) and fewer duplicate Kinetix programs: 14.6 -> 12.2 min on its 2 cores.
-Session 22 (2 cores, `--durations=40`): 748.1 s in a checkout's venv (code 422ed01), and 835.5 s and 755.8 s on
-fresh clones (.ci/run) of 0968ed8 and 67f8d1f, which add one 3-s test. Summed from the durations, each worker is
-busy ~700 s. The piped Kinetix setup took 537.1 s of one worker and the level-group test 119.0 s. Run alone,
-its stages took: experts 190 s (the PPO compile alone 97.6 s), data + policies 143 s, and the sweep 110 s (67 s
-to its first cell, compile included; the env-only program's compile 38.3 s). So a shorter suite needs fewer
-distinct Kinetix/MJX programs. Session 43 (2 cores, code e694b20, `--durations=60`): 793.9 s for 195 tests in
-a checkout's venv, 829.0 s on a fresh clone of d188412; the piped setup 582.0 s, the level-group test 123.4 s,
-the 60 longest summed: 734 s in the pipeline file, 748 s in the rest. Alone on the same machine the tiny
-pipeline (`python -m acnet_jax.kinetix --preset tiny`, 2 CPU devices) took 351 s wall, 545 s of CPU (experts
-147 s with the PPO compile 90.3 s, data 35 s, policies 63 s, sweep 76 s with the env-only compile 30.6 s) and
-tests/test_e2e_testbed.py 169.7 s: each ~1.6-1.7x slower beside the other worker, as the cores are shared.
-Session 44 (2 cores, a checkout's venv, code 241f4e6, `--durations=80`): 844.7 s for 195 tests; the piped
-setup 620.6 s, the level-group test 113.0 s, the 80 longest summed 773.8 s in the pipeline file and 833.1 s in
-the rest; tests/test_model_acnet.py alone (`-n 0`) 93.4 s; a fresh clone of fcc6b49 (.ci/run) 776.6 s.
+both workers busy (measured on 2 cores when it came, commit 52ddcda: 15.0 -> 9.0 min; the suite has grown since).
+Latest (session 44, 2 cores, code 241f4e6, `--durations=80`): 844.7 s for 195 tests in a checkout's venv, and
+776.6 s on a fresh clone of fcc6b49 (.ci/run); run to run, the same code varies ~6% on this machine. Where it
+goes: the piped Kinetix setup took 620.6 s of one worker and the level-group test 113.0 s. Alone (session 43,
+code e694b20), the tiny pipeline (`python -m acnet_jax.kinetix --preset tiny`, 2 CPU devices) took 351 s wall:
+experts 147 s (the PPO compile 90.3 s), data 35 s, policies 63 s, sweep 76 s (the env-only compile 30.6 s),
+each ~1.6x slower beside the other worker, as the cores are shared. So a shorter suite needs fewer distinct
+Kinetix/MJX programs, not a better split. Earlier sessions' timings are in this docstring's git history.
 
 - Run order: the slowest files first, in this order (xdist's default, files by test count, is turned off).
   The Kinetix pipeline file (the shared `piped` run of tests/kinetix_run.py, then the level-group test) is
