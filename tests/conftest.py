@@ -1,15 +1,8 @@
 """Session setup for `make test` (pytest -n 2 --dist loadfile on 2 cores): it cuts the suite's CPU time and
 keeps both workers busy (measured on 2 cores when it came, commit 52ddcda: 15.0 -> 9.0 min; the suite has
-grown since). Latest (session 46, 2 cores, code 3f5d48e, `--durations=40`): 885.2 s for 195 tests in a
-checkout's venv. The same code (unchanged since e694b20 but for docstrings) took 758.9 s, 793.9 s and 844.7 s
-there in sessions 45, 43 and 44, and 776.6 s and 775.0 s on fresh clones of fcc6b49 and 3f5d48e (.ci/run):
-~17% run to run on these machines. Where it goes: the piped Kinetix setup took 647.7 s of one worker (its PPO
-compile 162.1 s, the sweep's first call, compile included, 140 s, the env-only compile 54.9 s) and the
-level-group test 134.6 s (session 45: 569.2 s and 106.4 s). Alone (session 43, code e694b20), the tiny
-pipeline (`python -m acnet_jax.kinetix --preset tiny`, 2 CPU devices) took 351 s wall: experts 147 s (the PPO
-compile 90.3 s), data 35 s, policies 63 s, sweep 76 s (the env-only compile 30.6 s), each ~1.6x slower beside
-the other worker, as the cores are shared. So a shorter suite needs fewer distinct Kinetix/MJX programs, not a
-better split. Earlier sessions' timings are in this docstring's git history.
+grown since). The suite's wall time, run by run, and where it goes: experiments/results/suite_timing.md. In
+short, the piped Kinetix setup holds one worker for ~2/3 of the run, and a shorter suite needs fewer distinct
+Kinetix/MJX programs, not a better split.
 
 - Run order: the slowest files first, in this order (xdist's default, files by test count, is turned off).
   The Kinetix pipeline file (the shared `piped` run of tests/kinetix_run.py, then the level-group test) is
