@@ -23,12 +23,17 @@ Kinetix/MJX programs, not a better split.
   executable the first compile produced: the same results as a fresh compile.
 - GC: tracing a Kinetix program allocates millions of short-lived objects, and Python's default thresholds
   collect every 700 net allocations (tracing + lowering the env-only program: 8.1 s default, 5.8 s raised).
+- No fsync (ACNET_FSYNC=0, acnet_jax/atomic_file.py): the suite's ~420 fsyncs guard files that are thrown away
+  at the end. Writes still go through the temp file and the rename (tests/test_atomic_file.py checks both
+  settings). Why: where an fsync is slow, the suite waits on the disk for nothing. The tracker's CI times rose
+  by ~350 s at the stop that brought 86e703c's ~210 directory fsyncs, its one code change (fsyncs here take
+  ~0.1-1 ms: experiments/results/suite_timing.md).
 - Not used: XLA's CPU compile flags. `--xla_backend_optimization_level=0` compiles faster but runs slower
   (session 20, 2 cores, code d58410c: tests/test_kinetix.py 58.2 -> 47.3 s, but the whole suite 875 s against
   729-734 s, the piped Kinetix setup 709 s against 531 s); `--xla_llvm_disable_expensive_passes=true` saved
   nothing (tests/test_kinetix.py 57.4 s).
-Set the device count in XLA_FLAGS, PJRT_NPROC or JAX_COMPILATION_CACHE_DIR yourself to override the second,
-third and fourth.
+Set the device count in XLA_FLAGS, PJRT_NPROC, JAX_COMPILATION_CACHE_DIR or ACNET_FSYNC yourself to override
+the second, third, fourth and sixth.
 """
 import gc
 import os
@@ -49,6 +54,7 @@ _workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 if _workers > 1:
     os.environ.setdefault("PJRT_NPROC", str(max(1, len(os.sched_getaffinity(0)) // _workers)))
 gc.set_threshold(100_000, 50, 100)
+os.environ.setdefault("ACNET_FSYNC", "0")  # inherited by the xdist workers and any subprocess
 
 
 @pytest.hookimpl(trylast=True)  # after the tmpdir plugin made config._tmp_path_factory
