@@ -1,11 +1,10 @@
 """A pytest plugin that counts the suite's fsyncs (experiments/results/suite_timing.md): it wraps os.fsync
-and, at each process's exit (the xdist controller and each worker), appends one line to $FSYNC_PROBE_OUT
-(default fsync_probe.txt): the worker, file and directory fsync counts and their seconds.
+and, at the end of each process's session (the xdist controller and each worker), appends one line to
+$FSYNC_PROBE_OUT (default fsync_probe.txt): the worker, file and directory fsync counts and their seconds.
 
     PYTHONPATH=experiments FSYNC_PROBE_OUT=/tmp/fsync.txt JAX_PLATFORMS=cpu .venv/bin/python -m pytest -q \
         -n 2 --dist loadfile -p fsync_probe
 """
-import atexit
 import os
 import stat
 import time
@@ -31,8 +30,7 @@ def _fsync(fd):
 os.fsync = _fsync
 
 
-@atexit.register
-def _report():
+def pytest_unconfigure(config):  # a hook, not atexit: an xdist worker may exit without running atexit
     with open(os.environ.get("FSYNC_PROBE_OUT", "fsync_probe.txt"), "a") as f:
         (nf, tf), (nd, td) = _stats["file"], _stats["dir"]
         who = os.environ.get("PYTEST_XDIST_WORKER", "controller")
