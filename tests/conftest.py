@@ -41,6 +41,7 @@ import shutil
 
 import pytest
 
+from acnet_jax.atomic_file import FSYNC_ENV  # stdlib only: imports no JAX
 from tests.kinetix_run import piped  # noqa: F401  (the Kinetix pipeline run, shared by the workers)
 
 SLOW_FIRST = ("test_kinetix_pipeline.py", "test_e2e_testbed.py", "test_model_acnet.py", "test_kinetix.py")
@@ -54,7 +55,7 @@ _workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 if _workers > 1:
     os.environ.setdefault("PJRT_NPROC", str(max(1, len(os.sched_getaffinity(0)) // _workers)))
 gc.set_threshold(100_000, 50, 100)
-os.environ.setdefault("ACNET_FSYNC", "0")  # inherited by the xdist workers and any subprocess
+os.environ.setdefault(FSYNC_ENV, "0")  # inherited by the xdist workers and any subprocess
 
 
 @pytest.hookimpl(trylast=True)  # after the tmpdir plugin made config._tmp_path_factory
