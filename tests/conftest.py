@@ -25,9 +25,8 @@ Kinetix/MJX programs, not a better split.
   collect every 700 net allocations (tracing + lowering the env-only program: 8.1 s default, 5.8 s raised).
 - No fsync (ACNET_FSYNC=0, acnet_jax/atomic_file.py): the suite's ~420 fsyncs guard files that are thrown away
   at the end. Writes still go through the temp file and the rename (tests/test_atomic_file.py checks both
-  settings). Why: where an fsync is slow, the suite waits on the disk for nothing. The tracker's CI times rose
-  by ~350 s at the stop that brought 86e703c's ~210 directory fsyncs, its one code change (fsyncs here take
-  ~0.1-1 ms: experiments/results/suite_timing.md).
+  settings). Why: where an fsync is slow, the suite waits on the disk for nothing. It was not the cause of the
+  tracker's higher CI times since session 42: CI took as long with it (experiments/results/suite_timing.md).
 - Not used: XLA's CPU compile flags. `--xla_backend_optimization_level=0` compiles faster but runs slower
   (session 20, 2 cores, code d58410c: tests/test_kinetix.py 58.2 -> 47.3 s, but the whole suite 875 s against
   729-734 s, the piped Kinetix setup 709 s against 531 s); `--xla_llvm_disable_expensive_passes=true` saved
