@@ -263,16 +263,20 @@ def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
     """One table from level groups' outputs (`--set subset=...` runs); returns the (scheme, e, d) cells missing.
 
     Each group's out dir holds sweep.csv and sweep_meta.json; their sweep knobs must equal kp's but for the
-    levels and the schemes, and together the groups must hold only levels of kp or of `others` (known levels
-    outside the table, e.g. the preset's levels outside a --set subset: their rows are left out). A group's
+    levels, the schemes and ppo_seeds (so must the trainable % of the schemes they share), and together the
+    groups must hold only levels of kp or of `others` (known levels outside the table, e.g. the preset's
+    levels outside a --set subset: their rows are left out). A group's
     rows of schemes outside kp.schemes are left out too. A cell counts only when every level of kp has it:
     incomplete ones (a sweep cut by its budget, a scheme some group was not swept with) stay in sweep.csv and
     show as missing in the table. The experts' solve rates come from each group's experts.csv (its own levels'
     rows), merged into out_dir/experts.csv. An entry `DIR:a,b` takes only levels a and b from DIR (each must
     be in its sweep.csv).
     """
-    def knobs(cfg):  # schemes may differ: a scheme added later (naive_base24) is missing where not swept
-        return {k: v for k, v in cfg.items() if k not in ("levels", "subset", "schemes")}
+    # schemes may differ: a scheme added later (naive_base24) is missing where not swept; so may ppo_seeds,
+    # how many PPO seeds a level's expert search tried (an unsolved level rerun with more): each level's
+    # count is its experts.csv row's `seeds`, which the merged experts.csv keeps
+    def knobs(cfg):
+        return {k: v for k, v in cfg.items() if k not in ("levels", "subset", "schemes", "ppo_seeds")}
 
     want = knobs(json.loads(json.dumps(kp.stage_config("sweep"))))
     names, rows, owner, pct, expert_rows = ks.level_names(kp), [], {}, None, {}
@@ -285,8 +289,9 @@ def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
         if diff:
             raise ValueError(f"{g} was swept with other knobs than --preset/--set give (got, want): {diff}")
         pct = pct or meta["pct"]
-        if meta["pct"] != pct:
+        if any(meta["pct"][s] != pct[s] for s in meta["pct"].keys() & pct.keys()):  # a scheme swept by one only
             raise ValueError(f"{g}: trainable % {meta['pct']} differ from another group's {pct}")
+        pct = {**meta["pct"], **pct}
         g_rows = sweep.read_csv(g / "sweep.csv")
         if take is not None:
             absent = sorted(set(take) - {r["task"] for r in g_rows})

@@ -283,6 +283,30 @@ def test_merge_checks_its_groups(piped, tmp_path):
         kinetix.merge(full, [f"{gears}:gears,chain_lander", grasp], tmp_path / "m11")
     with pytest.raises(ValueError, match="eval_envs"):
         kinetix.merge(kinetix.get_preset("tiny", ["eval_envs=32"]), [gears], tmp_path / "m3")
+    # a level whose expert search tried more PPO seeds merges; its experts.csv row keeps its own seed count
+    meta = json.loads((grasp / "sweep_meta.json").read_text())
+    meta["config"]["ppo_seeds"] += 2
+    (grasp / "sweep_meta.json").write_text(json.dumps(meta))
+    experts = read_csv(grasp / "experts.csv")
+    for r in experts:
+        r["seeds"] = str(meta["config"]["ppo_seeds"])
+    with open(grasp / "experts.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(experts[0]))
+        w.writeheader()
+        w.writerows(experts)
+    assert kinetix.merge(full, [gears, grasp], tmp_path / "m13") == []
+    seeds = {r["level"]: r["seeds"] for r in read_csv(tmp_path / "m13" / "experts.csv")}
+    assert seeds["grasp_easy"] == str(meta["config"]["ppo_seeds"]) != seeds["gears"]
+    assert (tmp_path / "m13" / "table.md").read_text() == (tmp_path / "m12" / "table.md").read_text()
+    # a group swept without a scheme has no trainable % for it: the other group's stands; a differing % fails
+    del meta["pct"]["acnet"]
+    (grasp / "sweep_meta.json").write_text(json.dumps(meta))
+    assert kinetix.merge(full, [grasp, gears], tmp_path / "m14") == []
+    assert (tmp_path / "m14" / "table.md").read_text() == (tmp_path / "m12" / "table.md").read_text()
+    meta["pct"]["rtc"] = 50.0
+    (grasp / "sweep_meta.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="trainable %"):
+        kinetix.merge(full, [gears, grasp], tmp_path / "m15")
     with pytest.raises(ValueError, match="'gears', not one of"):
         kinetix.merge(kinetix.get_preset("tiny", ["levels=grasp_easy"]), [gears], tmp_path / "m4")
     with pytest.raises(FileNotFoundError, match="sweep_meta"):
