@@ -265,10 +265,9 @@ def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
     Each group's out dir holds sweep.csv and sweep_meta.json; their sweep knobs must equal kp's but for the
     levels, the schemes and ppo_seeds (so must the trainable % of the schemes they share), and together the
     groups must hold only levels of kp or of `others` (known levels outside the table, e.g. the preset's
-    levels outside a --set subset: their rows are left out). A group's
-    rows of schemes outside kp.schemes are left out too. A cell counts only when every level of kp has it:
-    incomplete ones (a sweep cut by its budget, a scheme some group was not swept with) stay in sweep.csv and
-    show as missing in the table. The experts' solve rates come from each group's experts.csv (its own levels'
+    levels outside a --set subset: their rows are left out). A group's rows of schemes outside kp.schemes are
+    left out too. A cell counts only when every level of kp has it: incomplete ones (a sweep cut by its
+    budget, a scheme some group was not swept with) stay in sweep.csv and show as missing in the table. The experts' solve rates come from each group's experts.csv (its own levels'
     rows), merged into out_dir/experts.csv. An entry `DIR:a,b` takes only levels a and b from DIR (each must
     be in its sweep.csv).
     """

@@ -146,15 +146,18 @@ def test_resume_skips_every_stage(piped, capsys, tmp_path):
     assert mtimes(run_dir) == piped["mtimes"]
 
 
+def _write_csv(path, rows):
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
 def _group_out(piped, tmp_path, level):
     """A level group's --out dir cut from the full run's outputs (the rows it would hold for `level`)."""
     g = tmp_path / f"out_{level}"
     g.mkdir()
-    rows = [r for r in read_csv(piped["out"] / "sweep.csv") if r["task"] == level]
-    with open(g / "sweep.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    _write_csv(g / "sweep.csv", [r for r in read_csv(piped["out"] / "sweep.csv") if r["task"] == level])
     meta = json.loads((piped["out"] / "sweep_meta.json").read_text())
     meta["config"]["levels"] = [level]
     (g / "sweep_meta.json").write_text(json.dumps(meta))
@@ -290,10 +293,7 @@ def test_merge_checks_its_groups(piped, tmp_path):
     experts = read_csv(grasp / "experts.csv")
     for r in experts:
         r["seeds"] = str(meta["config"]["ppo_seeds"])
-    with open(grasp / "experts.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(experts[0]))
-        w.writeheader()
-        w.writerows(experts)
+    _write_csv(grasp / "experts.csv", experts)
     assert kinetix.merge(full, [gears, grasp], tmp_path / "m13") == []
     seeds = {r["level"]: r["seeds"] for r in read_csv(tmp_path / "m13" / "experts.csv")}
     assert seeds["grasp_easy"] == str(meta["config"]["ppo_seeds"]) != seeds["gears"]
