@@ -327,7 +327,8 @@ def train_experts(kp: KinetixPreset, env, levels, key, log=print) -> tuple[dict,
 
 
 def experts_rows(kp: KinetixPreset, report: dict) -> list[dict]:
-    """experts.csv rows: per-level solve rates; `flag` marks a level whose best expert is below flag_solve."""
+    """experts.csv rows: per-level solve rates and the search that found them (seeds, env steps per seed);
+    `flag` marks a level whose best expert is below flag_solve."""
     subs = {lv: rtc for rtc, cands in SUBSTITUTE_CANDIDATES.items() for lv in cands}
     subs.update(zip(SUBSTITUTE_LEVELS, SUBSTITUTE_CANDIDATES))
     rows = []
@@ -335,7 +336,8 @@ def experts_rows(kp: KinetixPreset, report: dict) -> list[dict]:
         solve = report["solve"][i]
         best = max(solve)
         rows.append({"level": lv, "stands_in_for": subs.get(lv, ""), "seeds": len(solve),
-                     "solve_per_seed": " ".join(f"{s:.3f}" for s in solve), "best_solve": round(best, 4),
+                     "ppo_steps": kp.ppo_steps, "solve_per_seed": " ".join(f"{s:.3f}" for s in solve),
+                     "best_solve": round(best, 4),
                      "kept_seeds": " ".join(map(str, report["kept"][i])),
                      "mixture_solve": round(report["mixture_solve"][i], 4),
                      "random_solve": round(report["random_solve"][i], 4),

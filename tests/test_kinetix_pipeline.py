@@ -286,17 +286,25 @@ def test_merge_checks_its_groups(piped, tmp_path):
         kinetix.merge(full, [f"{gears}:gears,chain_lander", grasp], tmp_path / "m11")
     with pytest.raises(ValueError, match="eval_envs"):
         kinetix.merge(kinetix.get_preset("tiny", ["eval_envs=32"]), [gears], tmp_path / "m3")
-    # a level whose expert search tried more PPO seeds merges; its experts.csv row keeps its own seed count
+    # a level whose expert search tried more PPO seeds and steps merges; its experts.csv row keeps its own
+    # search. gears' experts.csv is made one from before its ppo_steps column: its group's knob fills it
     meta = json.loads((grasp / "sweep_meta.json").read_text())
     meta["config"]["ppo_seeds"] += 2
+    meta["config"]["ppo_steps"] *= 4
     (grasp / "sweep_meta.json").write_text(json.dumps(meta))
     experts = read_csv(grasp / "experts.csv")
+    assert [r["ppo_steps"] for r in experts] == [str(full.ppo_steps)] * 2  # the run wrote its knob
     for r in experts:
-        r["seeds"] = str(meta["config"]["ppo_seeds"])
+        r["seeds"], r["ppo_steps"] = str(meta["config"]["ppo_seeds"]), str(meta["config"]["ppo_steps"])
     _write_csv(grasp / "experts.csv", experts)
+    _write_csv(gears / "experts.csv", [{k: v for k, v in r.items() if k != "ppo_steps"}
+                                       for r in read_csv(gears / "experts.csv")])
     assert kinetix.merge(full, [gears, grasp], tmp_path / "m13") == []
-    seeds = {r["level"]: r["seeds"] for r in read_csv(tmp_path / "m13" / "experts.csv")}
-    assert seeds["grasp_easy"] == str(meta["config"]["ppo_seeds"]) != seeds["gears"]
+    merged = {r["level"]: r for r in read_csv(tmp_path / "m13" / "experts.csv")}
+    assert [list(r) for r in merged.values()] == [list(experts[0])] * 2  # the run's own columns, in order
+    assert merged["grasp_easy"]["seeds"] == str(meta["config"]["ppo_seeds"]) != merged["gears"]["seeds"]
+    assert (merged["grasp_easy"]["ppo_steps"], merged["gears"]["ppo_steps"]) == (str(4 * full.ppo_steps),
+                                                                                 str(full.ppo_steps))
     assert (tmp_path / "m13" / "table.md").read_text() == (tmp_path / "m12" / "table.md").read_text()
     # a group swept without a scheme has no trainable % for it: the other group's stands; a differing % fails
     del meta["pct"]["acnet"]
