@@ -281,7 +281,7 @@ def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
         return {k: v for k, v in cfg.items() if k not in ("levels", "subset", "schemes", *search)}
 
     want = knobs(json.loads(json.dumps(kp.stage_config("sweep"))))
-    names, rows, owner, pct, expert_rows = ks.level_names(kp), [], {}, None, {}
+    names, rows, owner, pct, expert_rows = ks.level_names(kp), [], {}, {}, {}
     for g, take in map(_group_arg, group_outs):
         meta_path = g / "sweep_meta.json"
         if not meta_path.exists() or not (g / "sweep.csv").exists():
@@ -290,7 +290,6 @@ def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
         diff = {k: (v, want.get(k)) for k, v in knobs(meta["config"]).items() if want.get(k) != v}
         if diff:
             raise ValueError(f"{g} was swept with other knobs than --preset/--set give (got, want): {diff}")
-        pct = pct or meta["pct"]
         if any(meta["pct"][s] != pct[s] for s in meta["pct"].keys() & pct.keys()):  # a scheme swept by one only
             raise ValueError(f"{g}: trainable % {meta['pct']} differ from another group's {pct}")
         pct = {**meta["pct"], **pct}
