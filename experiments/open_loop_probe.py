@@ -67,8 +67,13 @@ def commands(dims: list[int]) -> np.ndarray:
     return np.array(list(itertools.product(*vals)), np.float32)
 
 
+def score(succ: np.ndarray, ret: np.ndarray) -> np.ndarray:
+    """What the searches rank plans by: a success (+10) above any plan without one (returns stay near -1..1)."""
+    return ret + 10 * succ
+
+
 def top(lines, plans_desc, succ, ret, k=5):
-    for i in np.argsort(-(ret + 10 * succ))[:k]:
+    for i in np.argsort(-score(succ, ret))[:k]:
         lines.append(f"| {plans_desc(i)} | {ret[i]:.3f} | {bool(succ[i])} |")
 
 
@@ -82,8 +87,10 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     env = KinetixEnv(args.level)
     T = env.max_steps
-    if T % args.knots:
-        raise SystemExit(f"--knots {args.knots} must divide the level's max_steps {T}")
+    if args.knots < 1 or T % args.knots:
+        raise SystemExit(f"--knots {args.knots} must be a positive divisor of the level's max_steps {T}")
+    if args.cem_pop < 2 or args.cem_iters < 0:
+        raise SystemExit(f"--cem-pop {args.cem_pop} must be >= 2 and --cem-iters {args.cem_iters} >= 0")
     motors, thrusters = bound_dims(env)
     dims = motors + thrusters
     if not dims:
@@ -118,18 +125,19 @@ def main(argv=None) -> None:
     # cem: piecewise-constant plans, clipped to each dim's range
     lo = np.array([-1.0 if d < NUM_MOTORS else 0.0 for d in dims], np.float32)
     mu, sd = np.zeros((args.knots, len(dims)), np.float32), np.ones((args.knots, len(dims)), np.float32)
-    rng, elite_n = np.random.default_rng(0), max(2, args.cem_pop // 16)
+    rng, elite_n, t_cem = np.random.default_rng(0), max(2, args.cem_pop // 16), time.perf_counter()
     lines += ["", f"## Cross-entropy search: {args.cem_iters} iterations of {args.cem_pop} plans, "
               f"{args.knots} segments of {T // args.knots} steps, elite {elite_n}", "",
               "| iteration | plans reaching the goal | best return | elite mean return |", "|---|---|---|---|"]
     for it in range(args.cem_iters):
         x = np.clip(mu + sd * rng.standard_normal((args.cem_pop, *mu.shape)).astype(np.float32), lo, 1.0)
         s, r = run(np.repeat(x, T // args.knots, 1), 20_000 + it * args.cem_pop)
-        el = np.argsort(-(r + 10 * s))[:elite_n]
+        el = np.argsort(-score(s, r))[:elite_n]
         mu, sd = x[el].mean(0), x[el].std(0) + 0.05  # the floor keeps it searching
         lines.append(f"| {it} | {int(s.sum())} | {r.max():.3f} | {r[el].mean():.3f} |")
         print(f"[probe] cem {it + 1}/{args.cem_iters}: {int(s.sum())}/{args.cem_pop} solve, best return "
-              f"{r.max():.3f}, elite mean {r[el].mean():.3f}  ({time.perf_counter() - t0:.0f}s)", flush=True)
+              f"{r.max():.3f}, elite mean {r[el].mean():.3f}  ({time.perf_counter() - t_cem:.0f}s of cem, ETA "
+              f"{(time.perf_counter() - t_cem) / (it + 1) * (args.cem_iters - it - 1):.0f}s)", flush=True)
     s, r = run(np.repeat(np.repeat(mu[None], args.cem_pop, 0), T // args.knots, 1), 90_000)
     lines += ["", f"The final mean plan, run {args.cem_pop} times under the noise: success {s.mean():.3f}, "
               f"mean return {r.mean():.3f}.", "", f"{time.perf_counter() - t0:.0f} s in all."]

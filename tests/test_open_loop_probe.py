@@ -1,5 +1,6 @@
 """experiments/open_loop_probe.py: it searches only the action dims that move something, over their ranges."""
 import numpy as np
+import pytest
 
 from envs.kinetix import KinetixEnv
 from experiments import open_loop_probe
@@ -18,3 +19,10 @@ def test_commands_are_every_bang_bang_value():
     assert c.shape == (6, 2)
     assert set(map(tuple, c.tolist())) == {(m, t) for m in (-1.0, 0.0, 1.0) for t in (0.0, 1.0)}
     assert np.all(c[:, 1] >= 0)  # thrusters never negative
+
+
+def test_bad_segment_count_is_refused_before_any_rollout(tmp_path):
+    out = tmp_path / "probe.md"
+    with pytest.raises(SystemExit, match="--knots 3 must be a positive divisor of the level's max_steps 256"):
+        open_loop_probe.main(["car_launch", "--knots", "3", "--out", str(out)])
+    assert not out.exists()
