@@ -44,9 +44,13 @@ ACT_LO = np.array([-1.0] * NUM_MOTORS + [0.0] * NUM_THRUSTERS, np.float32)
 ACT_HI = np.ones(NUM_MOTORS + NUM_THRUSTERS, np.float32)
 
 
-def _knob(default, stage: str | None):
-    """A preset field; `stage` is the first stage whose results depend on it (resume checks), None: none do."""
-    return field(default=default, metadata={"stage": stage})
+def _knob(default, stage: str | None, added: bool = False):
+    """A preset field; `stage` is the first stage whose results depend on it (resume checks), None: none do.
+
+    added: a knob added after artifacts were stored without it. At its default it is left out of
+    stage_config, so those artifacts (made at that default) still match; any other value is in it and does not.
+    """
+    return field(default=default, metadata={"stage": stage, "added": added})
 
 
 @dataclass(frozen=True)
@@ -71,6 +75,7 @@ class KinetixPreset:
     ppo_hidden: int = _knob(256, "experts")
     ppo_minibatches: int = _knob(8, "experts")
     ppo_epochs: int = _knob(4, "experts")
+    ppo_ent_coef: float = _knob(0.01, "experts", added=True)  # PPO's entropy bonus (ppo.PPOConfig.ent_coef)
     expert_eval_envs: int = _knob(512, "experts")
     keep_experts: int = _knob(2, "experts")      # mixture size: best seeds with solve rate >= good_solve
     good_solve: float = _knob(0.65, "experts")
@@ -135,7 +140,8 @@ class KinetixPreset:
     def stage_config(self, stage: str) -> dict:
         """The knobs `stage` and the stages before it depend on: an artifact made with others is stale."""
         upto = STAGES[: STAGES.index(stage) + 1]
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.metadata["stage"] in upto}
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.metadata["stage"] in upto
+                and not (f.metadata["added"] and getattr(self, f.name) == f.default)}
 
 
 def group_preset(kp: KinetixPreset) -> KinetixPreset:
@@ -175,7 +181,7 @@ def ppo_config(kp: KinetixPreset) -> ppo.PPOConfig:
     updates = max(1, kp.ppo_steps // (kp.ppo_envs * kp.ppo_rollout))
     return ppo.PPOConfig(total_steps=kp.ppo_steps, num_envs=kp.ppo_envs, num_steps=kp.ppo_rollout,
                          hidden=kp.ppo_hidden, num_minibatches=kp.ppo_minibatches, update_epochs=kp.ppo_epochs,
-                         log_every=max(1, updates // 20))
+                         ent_coef=kp.ppo_ent_coef, log_every=max(1, updates // 20))
 
 
 def policy_preset(kp: KinetixPreset) -> Preset:

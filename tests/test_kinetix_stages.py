@@ -218,3 +218,21 @@ print("ok")
     root = str(pathlib.Path(__file__).parents[1])
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=root)
     assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
+
+
+def test_added_knob_keeps_older_artifacts_at_its_default(tmp_path):
+    """ppo_ent_coef came after expert files were stored without it: at its default (what they were trained
+    with) it is left out of every stage's config, so they still load; any other value is in it, so they don't."""
+    kp = kinetix.get_preset("tiny")
+    hot = kinetix.get_preset("tiny", ["ppo_ent_coef=0.05"])
+    assert ks.ppo_config(kp).ent_coef == 0.01 and ks.ppo_config(hot).ent_coef == 0.05
+    for stage in ("experts", "data", "policies", "sweep"):
+        assert "ppo_ent_coef" not in kp.stage_config(stage) and hot.stage_config(stage)["ppo_ent_coef"] == 0.05
+    path = tmp_path / "expert.npz"
+    older = {k: getattr(kp, k) for k in ks.expert_config(hot) if k != "ppo_ent_coef"}  # stored before the knob
+    checkpoint.save(path, {"w": np.zeros(2)}, older)
+    checkpoint.load(path, expected_config=ks.expert_config(kinetix.get_preset("tiny", ["ppo_ent_coef=0.01"])))
+    with pytest.raises(checkpoint.CheckpointError, match="ppo_ent_coef"):
+        checkpoint.load(path, expected_config=ks.expert_config(hot))
+    with pytest.raises(ValueError, match="ent_coef.*-0.1"):
+        kinetix.get_preset("tiny", ["ppo_ent_coef=-0.1"])
