@@ -263,22 +263,19 @@ def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
     """One table from level groups' outputs (`--set subset=...` runs); returns the (scheme, e, d) cells missing.
 
     Each group's out dir holds sweep.csv and sweep_meta.json; their sweep knobs must equal kp's but for the
-    levels, the schemes and the expert search's ppo_seeds and ppo_steps (so must the trainable % of the
+    levels, the schemes and the expert search's knobs (ks.EXPERT_SEARCH; so must the trainable % of the
     schemes they share), and together the groups must hold only levels of kp or of `others` (known levels
     outside the table, e.g. the preset's levels outside a --set subset: their rows are left out). A group's
     rows of schemes outside kp.schemes are left out too. A cell counts only when every level of kp has it:
     incomplete ones (a sweep cut by its budget, a scheme some group was not swept with) stay in sweep.csv and
     show as missing in the table. The experts' solve rates come from each group's experts.csv (its own
-    levels' rows, with the seeds and steps their search used), merged into out_dir/experts.csv. An entry
+    levels' rows, with the search that found them), merged into out_dir/experts.csv. An entry
     `DIR:a,b` takes only levels a and b from DIR (each must be in its sweep.csv).
     """
     # schemes may differ: a scheme added later (naive_base24) is missing where not swept; so may the expert
-    # search's size (an unsolved level rerun with more seeds or steps): each level's is in its experts.csv
-    # row (`seeds`, `ppo_steps`), which the merged experts.csv keeps
-    search = ("ppo_seeds", "ppo_steps")
-
+    # search (ks.EXPERT_SEARCH): each level's is in its experts.csv row, which the merged experts.csv keeps
     def knobs(cfg):
-        return {k: v for k, v in cfg.items() if k not in ("levels", "subset", "schemes", *search)}
+        return {k: v for k, v in cfg.items() if k not in ("levels", "subset", "schemes", *ks.EXPERT_SEARCH)}
 
     want = knobs(json.loads(json.dumps(kp.stage_config("sweep"))))
     names, rows, owner, pct, expert_rows = ks.level_names(kp), [], {}, {}, {}
@@ -307,11 +304,10 @@ def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
                 raise ValueError(f"level {lv!r} is in two groups: {owner[lv]} and {g}")
             owner[lv] = g
         if (g / "experts.csv").exists():
-            # an experts.csv older than its `ppo_steps` column gets the group's own knob (its experts' files
-            # were checked against it when loaded), in the column's place after `seeds`
-            steps = str(meta["config"]["ppo_steps"])
-            expert_rows.update({r["level"]: {**{k: r[k] for k in ("level", "stands_in_for", "seeds")},
-                                             "ppo_steps": steps, **r}
+            # an experts.csv older than some search column gets the group's own knob (its experts' files were
+            # checked against it when loaded); columns in ks.EXPERTS_CSV's order
+            fill = ks.expert_search(meta["config"])
+            expert_rows.update({r["level"]: {k: {**fill, **r}[k] for k in ks.EXPERTS_CSV}
                                 for r in _read_csv(g / "experts.csv") if owner.get(r["level"]) == g})
         rows += g_rows
     have: dict = {}

@@ -332,8 +332,23 @@ def train_experts(kp: KinetixPreset, env, levels, key, log=print) -> tuple[dict,
     return {"actor": chosen, "n_kept": np.array(n_kept, np.int32)}, report
 
 
+# The expert search's knobs (knob -> experts.csv column): a level's expert may come from its own search (an
+# unsolved level retried with more seeds or steps, or other PPO settings), so experts.csv records them per
+# level and a merge of groups lets them differ (every other knob of the sweep must agree).
+EXPERT_SEARCH = {"ppo_seeds": "seeds", "ppo_steps": "ppo_steps", "ppo_envs": "ppo_envs",
+                 "ppo_rollout": "ppo_rollout", "ppo_ent_coef": "ppo_ent_coef"}
+EXPERTS_CSV = ("level", "stands_in_for", *EXPERT_SEARCH.values(), "solve_per_seed", "best_solve", "kept_seeds",
+               "mixture_solve", "random_solve", "flag")
+
+
+def expert_search(config: dict) -> dict:
+    """The search's experts.csv columns from a stored stage config (an added knob at its default is absent)."""
+    default = {f.name: f.default for f in dataclasses.fields(KinetixPreset)}
+    return {col: config.get(k, default[k]) for k, col in EXPERT_SEARCH.items()}
+
+
 def experts_rows(kp: KinetixPreset, report: dict) -> list[dict]:
-    """experts.csv rows: per-level solve rates and the search that found them (seeds, env steps per seed);
+    """experts.csv rows (columns EXPERTS_CSV): per-level solve rates and the search that found them;
     `flag` marks a level whose best expert is below flag_solve."""
     subs = {lv: rtc for rtc, cands in SUBSTITUTE_CANDIDATES.items() for lv in cands}
     subs.update(zip(SUBSTITUTE_LEVELS, SUBSTITUTE_CANDIDATES))
@@ -341,8 +356,8 @@ def experts_rows(kp: KinetixPreset, report: dict) -> list[dict]:
     for i, lv in enumerate(level_names(kp)):
         solve = report["solve"][i]
         best = max(solve)
-        rows.append({"level": lv, "stands_in_for": subs.get(lv, ""), "seeds": len(solve),
-                     "ppo_steps": kp.ppo_steps, "solve_per_seed": " ".join(f"{s:.3f}" for s in solve),
+        rows.append({"level": lv, "stands_in_for": subs.get(lv, ""), **expert_search(dataclasses.asdict(kp)),
+                     "solve_per_seed": " ".join(f"{s:.3f}" for s in solve),
                      "best_solve": round(best, 4),
                      "kept_seeds": " ".join(map(str, report["kept"][i])),
                      "mixture_solve": round(report["mixture_solve"][i], 4),

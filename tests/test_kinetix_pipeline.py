@@ -286,25 +286,31 @@ def test_merge_checks_its_groups(piped, tmp_path):
         kinetix.merge(full, [f"{gears}:gears,chain_lander", grasp], tmp_path / "m11")
     with pytest.raises(ValueError, match="eval_envs"):
         kinetix.merge(kinetix.get_preset("tiny", ["eval_envs=32"]), [gears], tmp_path / "m3")
-    # a level whose expert search tried more PPO seeds and steps merges; its experts.csv row keeps its own
-    # search. gears' experts.csv is made one from before its ppo_steps column: its group's knob fills it
+    # a level whose expert search tried other PPO knobs (more seeds and steps, another rollout shape and
+    # entropy bonus) merges; its experts.csv row keeps its own search. gears' experts.csv is made one from
+    # before its search columns but `seeds`: its group's knobs fill them
     meta = json.loads((grasp / "sweep_meta.json").read_text())
-    meta["config"]["ppo_seeds"] += 2
-    meta["config"]["ppo_steps"] *= 4
+    search = {"ppo_seeds": meta["config"]["ppo_seeds"] + 2, "ppo_steps": meta["config"]["ppo_steps"] * 4,
+              "ppo_rollout": meta["config"]["ppo_rollout"] * 2, "ppo_ent_coef": 0.05}
+    assert "ppo_ent_coef" not in meta["config"]  # an added knob at its default is not stored
+    meta["config"].update(search)
     (grasp / "sweep_meta.json").write_text(json.dumps(meta))
     experts = read_csv(grasp / "experts.csv")
-    assert [r["ppo_steps"] for r in experts] == [str(full.ppo_steps)] * 2  # the run wrote its knob
+    assert list(experts[0]) == list(ks.EXPERTS_CSV)  # the run wrote every column, its knobs in them
+    assert [(r["ppo_steps"], r["ppo_ent_coef"]) for r in experts] == [(str(full.ppo_steps), "0.01")] * 2
     for r in experts:
-        r["seeds"], r["ppo_steps"] = str(meta["config"]["ppo_seeds"]), str(meta["config"]["ppo_steps"])
+        r.update({ks.EXPERT_SEARCH[k]: str(v) for k, v in search.items()})
     _write_csv(grasp / "experts.csv", experts)
-    _write_csv(gears / "experts.csv", [{k: v for k, v in r.items() if k != "ppo_steps"}
+    later = ("ppo_steps", "ppo_envs", "ppo_rollout", "ppo_ent_coef")
+    _write_csv(gears / "experts.csv", [{k: v for k, v in r.items() if k not in later}
                                        for r in read_csv(gears / "experts.csv")])
     assert kinetix.merge(full, [gears, grasp], tmp_path / "m13") == []
     merged = {r["level"]: r for r in read_csv(tmp_path / "m13" / "experts.csv")}
-    assert [list(r) for r in merged.values()] == [list(experts[0])] * 2  # the run's own columns, in order
-    assert merged["grasp_easy"]["seeds"] == str(meta["config"]["ppo_seeds"]) != merged["gears"]["seeds"]
-    assert (merged["grasp_easy"]["ppo_steps"], merged["gears"]["ppo_steps"]) == (str(4 * full.ppo_steps),
-                                                                                 str(full.ppo_steps))
+    assert [list(r) for r in merged.values()] == [list(ks.EXPERTS_CSV)] * 2  # every column, in order
+    want = {"grasp_easy": [str(v) for v in search.values()],
+            "gears": [str(full.ppo_seeds), str(full.ppo_steps), str(full.ppo_rollout), "0.01"]}
+    assert {lv: [r[ks.EXPERT_SEARCH[k]] for k in search] for lv, r in merged.items()} == want
+    assert merged["gears"]["ppo_envs"] == merged["grasp_easy"]["ppo_envs"] == str(full.ppo_envs)
     assert (tmp_path / "m13" / "table.md").read_text() == (tmp_path / "m12" / "table.md").read_text()
     # a group swept without a scheme has no trainable % for it: the other group's stands; a differing % fails
     del meta["pct"]["acnet"]
