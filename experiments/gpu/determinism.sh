@@ -4,6 +4,8 @@
 # the machine is taken back");
 # if two processes on one GPU disagree, a fresh machine will too, and resuming there never saves anything.
 #   carry [".whl", "runs/ptest"]   runs/ptest/experts: a tiny run's experts (e.g. from a CPU `--preset tiny` run)
+#   carry [".whl"]                 without them: trained here first, once, both runs' shared input (a warm
+#                                  machine need not wait for the CPU: session 58 gave one back to make them)
 #   bash experiments/gpu/determinism.sh      -> $OUT/determinism/{run1,run2}/stages.json, verdict.txt
 # XLA_FLAGS=--xla_gpu_deterministic_ops=true (passed through, printed in the verdict) asks whether XLA's
 # deterministic mode, which also turns autotuning off, makes the two agree where the default does not.
@@ -11,10 +13,16 @@
 # Run 1 fills a fresh XLA cache that run 2 then compiles from, as in the recipe (the fresh machine unpacks the
 # cache the lost one brought back), so both run the same programs, autotuning choices included.
 source experiments/gpu/setup.sh
-[ -d runs/ptest/experts ] || { echo "runs/ptest/experts is missing: carry a tiny run's experts there"; exit 1; }
+mkdir -p $OUT/determinism
+if [ ! -d runs/ptest/experts ]; then
+  echo "runs/ptest/experts not carried: training the tiny experts here"
+  python3 -m acnet_jax.kinetix --preset ${DET_PRESET:-tiny} --run-dir runs/ptest --out $OUT/determinism/experts \
+    --stage experts > $OUT/determinism/experts.log 2>&1 \
+    || { echo "experts failed"; tail -20 $OUT/determinism/experts.log; exit 1; }
+fi
 # DET_PARALLEL=1 runs the two at once (about half the wall time, for a call with little budget left), each
 # with its own empty cache and 40% of the GPU's memory: a stricter test, since each autotunes on its own.
-mkdir -p $OUT/determinism; rm -rf runs/xla_cache_det*
+rm -rf runs/xla_cache_det*
 one() {  # one process: run i, compiling through cache dir $2
   local i=$1 t=$SECONDS
   rm -rf runs/ptest_$i && mkdir -p runs/ptest_$i && cp -r runs/ptest/experts runs/ptest_$i/
