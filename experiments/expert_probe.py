@@ -5,7 +5,8 @@ out of time, and how far the dense shaping says it got (its return / the level's
 distance closed). The expert file is read and checked against the preset knobs like any run's.
 
     python -m experiments.expert_probe car_launch --run-dir runs/s57_car_launch_8x \
-        --set ppo_seeds=4 ppo_steps=18350080 --out experiments/results/kinetix/reruns/experts_s58/probe_8x.md
+        --set ppo_seeds=4 ppo_steps=18350080 \
+        --out experiments/results/kinetix/reruns/experts_s58/expert_probe_s57_8x.md
 """
 from __future__ import annotations
 
@@ -74,7 +75,7 @@ def main(argv=None) -> None:
     s = summary(outcomes(env, actor, jax.random.PRNGKey(0), args.episodes), float(env.env_params.dense_reward_scale))
     std = np.exp(np.asarray(actor["log_std"], np.float64))
     lines = [f"# The PPO expert of {args.level}: how its episodes end", "",
-             f"`python -m experiments.expert_probe {' '.join(sys.argv[1:])}`; "
+             f"`python -m experiments.expert_probe {' '.join(sys.argv[1:] if argv is None else argv)}`; "
              + ", ".join(f"{k} {v}" for k, v in pipeline.provenance().items()) + ".", "",
              f"Expert: {args.run_dir}, seeds' solve rates {report['solve'][0]} (the best, slot 0, probed); "
              f"bound action dims: motors {motors}, thrusters {thrusters}.", "",
