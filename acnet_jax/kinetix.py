@@ -307,8 +307,10 @@ def merge(kp: KinetixPreset, group_outs, out_dir, log=print, others=()) -> list:
             # an experts.csv older than some search column gets the group's own knob (its experts' files were
             # checked against it when loaded); columns in ks.EXPERTS_CSV's order
             fill = ks.expert_search(meta["config"])
-            expert_rows.update({r["level"]: {k: {**fill, **r}[k] for k in ks.EXPERTS_CSV}
-                                for r in _read_csv(g / "experts.csv") if owner.get(r["level"]) == g})
+            for r in _read_csv(g / "experts.csv"):
+                if owner.get(r["level"]) == g:
+                    full = {**fill, **r}
+                    expert_rows[r["level"]] = {k: full[k] for k in ks.EXPERTS_CSV}
         rows += g_rows
     have: dict = {}
     for r in rows:
