@@ -57,6 +57,11 @@ def provenance() -> dict:
             "python": platform.python_version(), "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
 
 
+def provenance_text() -> str:
+    """provenance() as one line of prose, for a markdown report's header."""
+    return ", ".join(f"{k} {v}" for k, v in provenance().items())
+
+
 def fingerprint(tree) -> str:
     """checkpoint.digest of a pytree's leaves, named by their paths, cut to 16 hex digits: any one changed
     bit, dtype, shape or key changes it."""

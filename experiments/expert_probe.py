@@ -76,7 +76,7 @@ def main(argv=None) -> None:
     std = np.exp(np.asarray(actor["log_std"], np.float64))
     lines = [f"# The PPO expert of {args.level}: how its episodes end", "",
              f"`python -m experiments.expert_probe {' '.join(sys.argv[1:] if argv is None else argv)}`; "
-             + ", ".join(f"{k} {v}" for k, v in pipeline.provenance().items()) + ".", "",
+             f"{pipeline.provenance_text()}.", "",
              f"Expert: {args.run_dir}, seeds' solve rates {report['solve'][0]} (the best, slot 0, probed); "
              f"bound action dims: motors {motors}, thrusters {thrusters}.", "",
              "| action dim | " + " | ".join(f"{d}{' (bound)' if d in motors + thrusters else ''}"

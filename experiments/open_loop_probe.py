@@ -98,7 +98,7 @@ def main(argv=None) -> None:
     run, t0 = make_rollout(env, dims), time.perf_counter()
     lines = [f"# Open-loop plans on {args.level}", "",
              f"`python experiments/open_loop_probe.py {' '.join(sys.argv[1:] if argv is None else argv)}`; "
-             f"{pipeline.provenance()}.", "",
+             f"{pipeline.provenance_text()}.", "",
              f"Bound action dims: motors {motors}, thrusters {thrusters} (the others held at 0); {T} steps, the "
              f"env's action noise on, each plan run once.", ""]
     fmt = lambda a: " ".join(f"{x:+.0f}" for x in a)  # noqa: E731

@@ -33,6 +33,7 @@ def test_probe_reads_a_stored_expert_and_reports_its_std(tmp_path):
     expert_probe.main(["gears", "--preset", "tiny", "--run-dir", str(tmp_path), "--episodes", "8", "--out", str(md)])
     text = md.read_text()
     assert "`python -m experiments.expert_probe gears --preset tiny --run-dir" in text  # the call's own args
+    assert f", device {jax.devices()[0].platform}:" in text and "{'" not in text  # provenance as prose
     assert "| std | 1.00 | 1.00 | 1.00 | 1.00 | 1.00 | 1.00 |" in text
     row = next(ln for ln in text.splitlines() if ln.startswith("| 0.") or ln.startswith("| 1."))
     success, died, timed_out = map(float, row.strip("|").split("|")[:3])
