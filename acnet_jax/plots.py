@@ -91,6 +91,20 @@ def jerk_traces(traces: dict, e: int, d: int, path, title: str, steps: int = 50)
     _save(fig, path)
 
 
+def filmstrip(frames: list, titles: list[str], path, title: str, cols: int = 4) -> None:
+    """Pictures of one episode (each (H, W, 3) uint8) in a grid, each under its caption."""
+    rows = -(-len(frames) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.4 * cols, 2.5 * rows), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, img, t in zip(axes.flat, frames, titles):
+        ax.imshow(img, interpolation="nearest")
+        ax.set_title(t, fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    _save(fig, path)
+
+
 def _save(fig, path) -> None:
     """The figure goes out whole or not at all: a PNG cut off mid-write (a killed run, a full disk) is broken."""
     path = str(path)

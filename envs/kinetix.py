@@ -31,12 +31,14 @@ import os
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 import kinetix
 from kinetix.environment import ActionType, EnvParams, ObservationType, make_kinetix_env
 from kinetix.environment.env_state import EnvState
 from kinetix.environment.utils import static_env_params_from_size
+from kinetix.render.renderer_pixels import make_render_pixels
 from kinetix.util.saving import expand_env_state, load_from_json_file
 
 from envs.base import TimeStep
@@ -230,6 +232,14 @@ class KinetixEnv:
 
     def reward(self, ts: TimeStep) -> jax.Array:
         return ts.state.reward
+
+    def render(self, state: KinetixState) -> np.ndarray:
+        """One picture (H, W, 3) uint8 of a state, top up, for figures (kinetix-env's pixel renderer, compiled
+        once per env on first use; not meant for rollouts)."""
+        if getattr(self, "_render", None) is None:
+            self._render = jax.jit(make_render_pixels(self.env_params, self.static_params))
+        img = np.asarray(self._render(state.env))  # (W, H, 3), y up
+        return np.flipud(np.transpose(img, (1, 0, 2))).round().clip(0, 255).astype(np.uint8)
 
 
 def stack_levels(envs) -> EnvState:

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from acnet_jax import atomic_file, kinetix, pipeline, ppo
+from acnet_jax import atomic_file, kinetix, pipeline, plots, ppo
 from acnet_jax import kinetix_stages as ks
 from envs.kinetix import KinetixEnv
 from experiments.open_loop_probe import bound_dims
@@ -46,6 +46,32 @@ def outcomes(env: KinetixEnv, actor: dict, key, n: int) -> dict:
             {"success": ts.success, "sparse": sparse, "ret": ret, "end_t": end_t}.items()}
 
 
+def episode(env: KinetixEnv, actor: dict, key) -> tuple:
+    """One episode of the sampled policy as its states, reset first: (KinetixState stacked (max_steps + 1,),
+    end step). States after the end repeat the last (the env freezes them)."""
+    params = {"actor": actor}
+    ts0 = env.reset(key)
+
+    def step(ts, k):
+        ka, ke = jax.random.split(k)
+        nt = env.step(ts.state, ppo.policy_action(params, ts.obs, ka), ke)
+        return nt, nt.state
+
+    last, states = jax.lax.scan(step, ts0, jax.random.split(key, env.max_steps))
+    states = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), ts0.state, states)
+    return states, int(last.t)
+
+
+def filmstrip(env: KinetixEnv, actor: dict, key, path, title: str, n: int = 8) -> None:
+    """n pictures of one episode, evenly spaced from its start to its end step."""
+    states, end = episode(env, actor, key)
+    ts = sorted({int(t) for t in np.linspace(0, end, n).round()})
+    succ, sparse = bool(states.success[end]), float(states.reward[end])
+    how = "goal" if succ else "died" if sparse < -0.5 else "timed out" if end >= env.max_steps else "ended"
+    caps = [f"t = {t}" + (f" ({how})" if t == end else "") for t in ts]
+    plots.filmstrip([env.render(jax.tree.map(lambda x: x[t], states)) for t in ts], caps, path, title)
+
+
 def summary(out: dict, dense_scale: float) -> dict:
     closed = (out["ret"] - out["sparse"]) / dense_scale  # goal distance closed by the dense term
     died = out["sparse"] < 0
@@ -63,6 +89,7 @@ def main(argv=None) -> None:
     ap.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE", help="the expert's preset knobs")
     ap.add_argument("--episodes", type=int, default=512)
     ap.add_argument("--out", required=True, help="markdown report")
+    ap.add_argument("--frames", help="also a PNG of one episode of the best seed (8 pictures)")
     args = ap.parse_args(argv)
     if args.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
@@ -90,6 +117,10 @@ def main(argv=None) -> None:
              + " / ".join(f"{q:.2f}" for q in s["closed"])
              + f" | {s['death_step'] if s['death_step'] is not None else '-'} |", "",
              f"{time.time() - t0:.0f} s of rollout."]
+    if args.frames:  # before the report, so a failed render leaves neither file
+        filmstrip(env, actor, jax.random.PRNGKey(1), args.frames,
+                  f"{args.level}: one episode of the best expert seed (sampled, env noise on)")
+        lines.append(f"\nOne episode of it, pictured: `{args.frames}`.")
     atomic_file.write_text(args.out, "\n".join(lines) + "\n")
     print("\n".join(lines))
 

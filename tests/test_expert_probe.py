@@ -30,8 +30,11 @@ def test_probe_reads_a_stored_expert_and_reports_its_std(tmp_path):
               "env_steps_per_s": 1.0, "eval_env_steps": 1}
     ks.save_experts(tmp_path, kp, {"actor": actor, "n_kept": np.array([1], np.int32)}, report)
     md = tmp_path / "probe.md"
-    expert_probe.main(["gears", "--preset", "tiny", "--run-dir", str(tmp_path), "--episodes", "8", "--out", str(md)])
+    png = tmp_path / "frames.png"
+    expert_probe.main(["gears", "--preset", "tiny", "--run-dir", str(tmp_path), "--episodes", "8", "--out", str(md),
+                       "--frames", str(png)])
     text = md.read_text()
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"pictured: `{png}`" in text
     assert "`python -m experiments.expert_probe gears --preset tiny --run-dir" in text  # the call's own args
     assert f", device {jax.devices()[0].platform}:" in text and "{'" not in text  # provenance as prose
     assert "| std | 1.00 | 1.00 | 1.00 | 1.00 | 1.00 | 1.00 |" in text
@@ -45,3 +48,17 @@ def test_probe_reads_a_stored_expert_and_reports_its_std(tmp_path):
         expert_probe.main(["gears", "--preset", "tiny", "--run-dir", str(tmp_path), "--episodes", "0",
                            "--out", str(tmp_path / "none.md")])
     assert not (tmp_path / "stale.md").exists() and not (tmp_path / "none.md").exists()
+
+
+def test_episode_states_start_at_reset_stop_at_the_end_and_render():
+    """The filmstrip's states: the reset state first, one per step, t frozen at the end; a picture of one is an
+    RGB image of the level (background and at least two shape colours)."""
+    env = KinetixEnv("gears", max_steps=12)
+    actor = ppo.init_params(jax.random.PRNGKey(0), env.obs_dim, env.action_dim, ppo.PPOConfig())["actor"]
+    states, end = expert_probe.episode(env, actor, jax.random.PRNGKey(1))
+    assert 1 <= end <= 12
+    np.testing.assert_array_equal(states.t, np.minimum(np.arange(13), end))
+    first = env.render(jax.tree.map(lambda x: x[0], states))
+    assert first.dtype == np.uint8 and first.ndim == 3 and first.shape[2] == 3
+    np.testing.assert_array_equal(first, env.render(env.reset(jax.random.PRNGKey(2)).state))
+    assert len(np.unique(first.reshape(-1, 3), axis=0)) >= 3
