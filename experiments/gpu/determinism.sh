@@ -14,7 +14,7 @@
 # cache the lost one brought back), so both run the same programs, autotuning choices included.
 source experiments/gpu/setup.sh
 mkdir -p $OUT/determinism
-if [ ! -d runs/ptest/experts ]; then
+if ! compgen -G "runs/ptest/experts/*.npz" > /dev/null; then  # none carried (an empty dir counts as none)
   echo "runs/ptest/experts not carried: training the tiny experts here"
   python3 -m acnet_jax.kinetix --preset ${DET_PRESET:-tiny} --run-dir runs/ptest --out $OUT/determinism/experts \
     --stage experts > $OUT/determinism/experts.log 2>&1 \
