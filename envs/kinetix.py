@@ -179,6 +179,7 @@ class KinetixEnv:
         self.obs_dim = int(self._reset_obs.shape[0])
         self._lo = jnp.array([-1.0] * NUM_MOTORS + [0.0] * NUM_THRUSTERS, jnp.float32)
         self._hi = jnp.ones((self.action_dim,), jnp.float32)
+        self._render = None  # the pixel renderer, jitted on render's first call
 
     def __repr__(self):
         return f"KinetixEnv({self.name!r}, action_noise={self.action_noise}, max_steps={self.max_steps})"
@@ -236,7 +237,7 @@ class KinetixEnv:
     def render(self, state: KinetixState) -> np.ndarray:
         """One picture (H, W, 3) uint8 of a state, top up, for figures (kinetix-env's pixel renderer, compiled
         once per env on first use; not meant for rollouts)."""
-        if getattr(self, "_render", None) is None:
+        if self._render is None:
             self._render = jax.jit(make_render_pixels(self.env_params, self.static_params))
         img = np.asarray(self._render(state.env))  # (W, H, 3), y up
         return np.flipud(np.transpose(img, (1, 0, 2))).round().clip(0, 255).astype(np.uint8)
