@@ -9,7 +9,11 @@ env's noise off (one deterministic run per k). A point leaving the edge at vx cl
 vx >= g / sqrt(2 h / g_grav); the car's own length lowers that somewhat, so the report also gives how far the
 chassis got while still above the goal platform's top.
 
-    python experiments/gap_probe.py car_launch --out experiments/results/kinetix/reruns/experts_s60/gap_car_launch.md
+Then the launch: the wheels forward from step 0 and the other bound motor (car_launch's arm, which carries the
+green shape) at full speed one way from step s to the end, for every s up to --max-on, noise off. Each plan
+that reaches the goal is then run --episodes times under the env's action noise.
+
+    python -m experiments.gap_probe car_launch --out experiments/results/kinetix/reruns/experts_s60/gap_car_launch.md
 """
 from __future__ import annotations
 
@@ -23,6 +27,7 @@ import numpy as np
 
 from acnet_jax import atomic_file, pipeline
 from envs.kinetix import NUM_MOTORS, NUM_THRUSTERS, KinetixEnv
+from experiments.open_loop_probe import bound_dims
 
 
 def _world_boxes(lv) -> tuple[np.ndarray, np.ndarray]:
@@ -82,6 +87,19 @@ def make_run(env: KinetixEnv, motor: int, chassis: int, steps: int):
     return jax.jit(run)
 
 
+def make_launch(env: KinetixEnv, motor: int, fwd: float, arm: int):
+    """(onset, arm_sign, key) -> (success, end step): wheels at fwd throughout, the arm at arm_sign from onset."""
+    def run(onset, sign, key):
+        def body(ts, x):
+            t, k = x
+            a = jnp.zeros(NUM_MOTORS + NUM_THRUSTERS).at[motor].set(fwd).at[arm].set(jnp.where(t >= onset, sign, 0.0))
+            return env.step(ts.state, a, k), None
+        keys = jax.random.split(key, env.max_steps)
+        ts = jax.lax.scan(body, env.reset(key), (jnp.arange(env.max_steps), keys))[0]
+        return ts.state.success, ts.state.t
+    return jax.jit(jax.vmap(run))
+
+
 def crossing(geo: dict, pos: np.ndarray, vel: np.ndarray) -> dict:
     """Where a run's chassis left the platform, at what speed, and how far it got above the goal's top."""
     ahead = (pos[:, 0] - geo["edge"]) * (1 if geo["right"] else -1)  # signed distance past the edge
@@ -93,15 +111,45 @@ def crossing(geo: dict, pos: np.ndarray, vel: np.ndarray) -> dict:
     return {"t": int(past[0]), "vx": float(abs(vel[past[0], 0])), "reach": reach}
 
 
+def launch(args, env: KinetixEnv, geo: dict, fwd: float) -> list[str]:
+    """The launch section: which arm onsets reach the goal with the noise off, and how often under the noise."""
+    arms = [d for d in bound_dims(env)[0] if d != geo["motor"]]
+    if not arms:
+        return ["No other bound motor: no launch plans."]
+    arm, onsets = arms[0], np.arange(args.max_on + 1)
+    quiet = make_launch(env, geo["motor"], fwd, arm)
+    noisy = make_launch(KinetixEnv(args.level, max_steps=args.steps), geo["motor"], fwd, arm)
+    lines = [f"## Launch: wheels {fwd:+.0f} throughout, the arm (motor dim {arm}) at +-1 from step s = 0.."
+             f"{args.max_on}",
+             "", "| arm | s reaching the goal, noise off (end step) | success under the env's noise, "
+             f"{args.episodes} episodes |", "|---|---|---|"]
+    for sign in (-1.0, 1.0):
+        ok, end = map(np.asarray, quiet(jnp.asarray(onsets), jnp.full(len(onsets), sign),
+                                        jax.random.split(jax.random.PRNGKey(0), len(onsets))))
+        hits = [int(s) for s in onsets[ok]]
+        rates = []
+        for s in hits:
+            succ, _ = noisy(jnp.full(args.episodes, s), jnp.full(args.episodes, sign),
+                            jax.random.split(jax.random.PRNGKey(s), args.episodes))
+            rates.append(f"s = {s}: {float(np.mean(succ)):.3f}")
+        lines.append(f"| {sign:+.0f} | {', '.join(f'{s} ({int(e)})' for s, e in zip(hits, end[ok])) or 'none'} | "
+                     f"{'; '.join(rates)} |")
+        print(f"[gap] launch, arm {sign:+.0f}: {len(hits)} of {len(onsets)} onsets reach the goal", flush=True)
+    return lines
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("level")
-    ap.add_argument("--steps", type=int, default=120, help="steps per run (the drive is over well before)")
+    ap.add_argument("--steps", type=int, default=256, help="steps per run (the level's max_steps by default)")
     ap.add_argument("--max-back", type=int, default=16, help="run-ups of 0, 2, ..., max-back steps reversed")
+    ap.add_argument("--max-on", type=int, default=40, help="launch plans: the arm from step 0, 1, ..., max-on")
+    ap.add_argument("--episodes", type=int, default=256, help="noisy episodes per plan that reaches the goal")
     ap.add_argument("--out", required=True, help="markdown report")
     args = ap.parse_args(argv)
-    if args.steps < 1 or args.max_back < 0:
-        raise SystemExit(f"--steps {args.steps} must be >= 1 and --max-back {args.max_back} >= 0")
+    if args.steps < 1 or args.max_back < 0 or args.max_on < 0 or args.episodes < 1:
+        raise SystemExit(f"--steps {args.steps} and --episodes {args.episodes} must be >= 1, --max-back "
+                         f"{args.max_back} and --max-on {args.max_on} >= 0")
     env, t0 = KinetixEnv(args.level, action_noise=0.0, max_steps=args.steps), time.perf_counter()
     geo = geometry(env)
     run = make_run(env, geo["motor"], geo["chassis"], args.steps)
@@ -112,7 +160,7 @@ def main(argv=None) -> None:
     need = geo["gap"] / np.sqrt(2 * geo["drop"] / 9.81) if geo["drop"] > 0 else float("inf")
     dt = env.static_params.frame_skip / 60  # Kinetix steps its physics at 60 Hz
     lines = [f"# Driving across {args.level}'s gap", "",
-             f"`python experiments/gap_probe.py {' '.join(sys.argv[1:] if argv is None else argv)}`; "
+             f"`python -m experiments.gap_probe {' '.join(sys.argv[1:] if argv is None else argv)}`; "
              f"{pipeline.provenance_text()}.", "",
              f"From the level: the chassis is polygon {geo['chassis']}, its wheels on motor dim {geo['motor']}; its "
              f"platform (polygon {geo['start']}) ends at x = {geo['edge']:.2f}, the goal's platform (polygon "
@@ -129,13 +177,14 @@ def main(argv=None) -> None:
         t_edge = "never" if c["t"] is None else c["t"]
         vx = "" if c["vx"] is None else f"{c['vx']:.2f}"
         lines.append(f"| {back} | {t_edge} | {vx} | {c['reach']:.2f} | {c['reach'] >= geo['gap']} |")
-    lines += ["", f"Fastest at the edge: {best:.2f} m/s, against {need:.2f} m/s for a point to clear the gap. \"never\": "
-              "the car did not leave the platform towards the goal (a long run-up can leave it stuck on, or fallen "
-              "off, the platform's back end). Only the wheels drive here; `open_loop_probe.py` searches every "
-              "bound dim.", "",
-              f"{time.perf_counter() - t0:.0f} s in all."]
+    lines += ["", f"Fastest at the edge: {best:.2f} m/s, against {need:.2f} m/s for a point to clear the gap. "
+              "\"never\": the car did not leave the platform towards the goal (a long run-up can leave it stuck "
+              "on, or fallen off, the platform's back end).", ""]
+    print(f"[gap] drive: fastest at the edge {best:.2f} m/s, a point needs {need:.2f}", flush=True)
+    lines += launch(args, env, geo, fwd)
+    lines += ["", f"{time.perf_counter() - t0:.0f} s in all."]
     atomic_file.write_text(args.out, "\n".join(lines) + "\n")
-    print(f"[gap] wrote {args.out}; fastest at the edge {best:.2f} m/s, a point needs {need:.2f}")
+    print(f"[gap] wrote {args.out}")
 
 
 if __name__ == "__main__":

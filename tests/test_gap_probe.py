@@ -24,12 +24,17 @@ def test_crossing_reads_the_edge_step_and_the_reach_above_the_goal():
 
 def test_a_straight_drive_falls_short_of_the_goal_platform(tmp_path):
     """The wheels at full speed from the start leave the edge slower than a point needs and never reach the
-    goal's platform above its top."""
+    goal's platform above its top; the launch section runs the arm both ways."""
     out = tmp_path / "gap.md"
-    gap_probe.main(["car_launch", "--steps", "60", "--max-back", "0", "--out", str(out)])
-    row = next(ln for ln in out.read_text().splitlines() if ln.startswith("| 0 |"))
+    gap_probe.main(["car_launch", "--steps", "60", "--max-back", "0", "--max-on", "2", "--episodes", "4",
+                    "--out", str(out)])
+    text = out.read_text()
+    row = next(ln for ln in text.splitlines() if ln.startswith("| 0 |"))
     t, vx, reach, lands = [c.strip() for c in row.strip("|").split("|")[1:]]
     assert 0 < int(t) < 60 and 0 < float(vx) < 3.36 and float(reach) < 0.96 and lands == "False"
-    with pytest.raises(SystemExit, match="--steps 0 must be >= 1"):
-        gap_probe.main(["car_launch", "--steps", "0", "--out", str(tmp_path / "bad.md")])
+    # the launch plans: the arm (motor dim 1) both ways, onsets 0-2, each row naming its hits or none
+    assert "the arm (motor dim 1) at +-1 from step s = 0..2" in text
+    assert [ln.split("|")[1].strip() for ln in text.splitlines() if ln.startswith(("| -1 |", "| +1 |"))] == ["-1", "+1"]
+    with pytest.raises(SystemExit, match="--steps 0 and --episodes 8 must be >= 1"):
+        gap_probe.main(["car_launch", "--steps", "0", "--episodes", "8", "--out", str(tmp_path / "bad.md")])
     assert not (tmp_path / "bad.md").exists()
