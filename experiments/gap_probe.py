@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from acnet_jax import atomic_file, pipeline
+from acnet_jax import atomic_file, pipeline, plots
 from envs.kinetix import NUM_MOTORS, NUM_THRUSTERS, KinetixEnv
 from experiments.open_loop_probe import bound_dims
 
@@ -111,11 +111,12 @@ def crossing(geo: dict, pos: np.ndarray, vel: np.ndarray) -> dict:
     return {"t": int(past[0]), "vx": float(abs(vel[past[0], 0])), "reach": reach}
 
 
-def launch(args, env: KinetixEnv, geo: dict, fwd: float) -> list[str]:
-    """The launch section: which arm onsets reach the goal with the noise off, and how often under the noise."""
+def launch(args, env: KinetixEnv, geo: dict, fwd: float) -> tuple[list[str], tuple | None]:
+    """The launch section: which arm onsets reach the goal with the noise off, and how often under the noise;
+    and the first plan that reached it, (arm dim, sign, onset), or None."""
     arms = [d for d in bound_dims(env)[0] if d != geo["motor"]]
     if not arms:
-        return ["No other bound motor: no launch plans."]
+        return ["No other bound motor: no launch plans."], None
     arm, onsets = arms[0], np.arange(args.max_on + 1)
     quiet = make_launch(env, geo["motor"], fwd, arm)
     noisy = make_launch(KinetixEnv(args.level, max_steps=args.steps), geo["motor"], fwd, arm)
@@ -123,10 +124,13 @@ def launch(args, env: KinetixEnv, geo: dict, fwd: float) -> list[str]:
              f"{args.max_on}",
              "", "| arm | s reaching the goal, noise off (end step) | success under the env's noise, "
              f"{args.episodes} episodes |", "|---|---|---|"]
+    first = None
     for sign in (-1.0, 1.0):
         ok, end = map(np.asarray, quiet(jnp.asarray(onsets), jnp.full(len(onsets), sign),
                                         jax.random.split(jax.random.PRNGKey(0), len(onsets))))
         hits = [int(s) for s in onsets[ok]]
+        if first is None and hits:
+            first = (arm, sign, hits[0])
         rates = []
         for s in hits:
             succ, _ = noisy(jnp.full(args.episodes, s), jnp.full(args.episodes, sign),
@@ -135,7 +139,26 @@ def launch(args, env: KinetixEnv, geo: dict, fwd: float) -> list[str]:
         lines.append(f"| {sign:+.0f} | {', '.join(f'{s} ({int(e)})' for s, e in zip(hits, end[ok])) or 'none'} | "
                      f"{'; '.join(rates)} |")
         print(f"[gap] launch, arm {sign:+.0f}: {len(hits)} of {len(onsets)} onsets reach the goal", flush=True)
-    return lines
+    return lines, first
+
+
+def draw(env: KinetixEnv, motor: int, fwd: float, plan: tuple, path, n: int = 8) -> None:
+    """n pictures of the launch plan's noise-off episode, evenly spaced from the start to its end step."""
+    arm, sign, onset = plan
+    t = np.arange(env.max_steps)
+    acts = np.zeros((env.max_steps, NUM_MOTORS + NUM_THRUSTERS), np.float32)
+    acts[:, motor], acts[:, arm] = fwd, np.where(t >= onset, sign, 0.0)
+    ts0 = env.reset(jax.random.PRNGKey(0))
+
+    def body(ts, a):
+        nt = env.step(ts.state, a, jax.random.PRNGKey(0))
+        return nt, nt.state
+    last, states = jax.jit(lambda a: jax.lax.scan(body, ts0, a))(jnp.asarray(acts))
+    end = int(last.t)
+    steps = sorted({int(x) for x in np.linspace(0, end, n).round()})
+    frames = [env.render(ts0.state if k == 0 else jax.tree.map(lambda x: x[k - 1], states)) for k in steps]
+    caps = [f"t = {k}" + (" (goal)" if k == end and bool(last.success) else "") for k in steps]
+    plots.filmstrip(frames, caps, path, f"{env.name}: wheels {fwd:+.0f}, arm {sign:+.0f} from step {onset}, noise off")
 
 
 def main(argv=None) -> None:
@@ -145,6 +168,7 @@ def main(argv=None) -> None:
     ap.add_argument("--max-back", type=int, default=16, help="run-ups of 0, 2, ..., max-back steps reversed")
     ap.add_argument("--max-on", type=int, default=40, help="launch plans: the arm from step 0, 1, ..., max-on")
     ap.add_argument("--episodes", type=int, default=256, help="noisy episodes per plan that reaches the goal")
+    ap.add_argument("--frames", help="also a PNG of the first launch plan that reaches the goal (8 pictures)")
     ap.add_argument("--out", required=True, help="markdown report")
     args = ap.parse_args(argv)
     if args.steps < 1 or args.max_back < 0 or args.max_on < 0 or args.episodes < 1:
@@ -181,7 +205,11 @@ def main(argv=None) -> None:
               "\"never\": the car did not leave the platform towards the goal (a long run-up can leave it stuck "
               "on, or fallen off, the platform's back end).", ""]
     print(f"[gap] drive: fastest at the edge {best:.2f} m/s, a point needs {need:.2f}", flush=True)
-    lines += launch(args, env, geo, fwd)
+    launch_lines, first = launch(args, env, geo, fwd)
+    lines += launch_lines
+    if args.frames and first:  # before the report, so a failed render leaves neither file
+        draw(env, geo["motor"], fwd, first, args.frames)
+        lines += ["", f"The first of them, pictured: `{args.frames}`."]
     lines += ["", f"{time.perf_counter() - t0:.0f} s in all."]
     atomic_file.write_text(args.out, "\n".join(lines) + "\n")
     print(f"[gap] wrote {args.out}")

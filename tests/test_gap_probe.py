@@ -26,9 +26,11 @@ def test_a_straight_drive_falls_short_of_the_goal_platform(tmp_path):
     """The wheels at full speed from the start leave the edge slower than a point needs and never reach the
     goal's platform above its top; the launch section runs the arm both ways."""
     out = tmp_path / "gap.md"
+    png = tmp_path / "launch.png"
     gap_probe.main(["car_launch", "--steps", "60", "--max-back", "0", "--max-on", "2", "--episodes", "4",
-                    "--out", str(out)])
+                    "--frames", str(png), "--out", str(out)])
     text = out.read_text()
+    assert "| -1 | none |" in text and not png.exists() and "pictured" not in text  # no hit, so no picture
     row = next(ln for ln in text.splitlines() if ln.startswith("| 0 |"))
     t, vx, reach, lands = [c.strip() for c in row.strip("|").split("|")[1:]]
     assert 0 < int(t) < 60 and 0 < float(vx) < 3.36 and float(reach) < 0.96 and lands == "False"
