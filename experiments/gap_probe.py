@@ -68,6 +68,8 @@ def geometry(env: KinetixEnv) -> dict:
     gx, gy = np.asarray(lv.polygon.position[goals[0]])
     start = _platform_under(boxes, inv_mass, active, cx, cy)
     end = _platform_under(boxes, inv_mass, active, gx, gy)
+    if end == start:
+        raise ValueError(f"{env.name}: the car and the goal stand on one platform (polygon {start}): no gap to cross")
     right = gx > cx
     edge = boxes[start, 1] if right else boxes[start, 0]
     far = boxes[end, 0] if right else boxes[end, 1]

@@ -12,6 +12,8 @@ def test_geometry_is_the_level_files_platforms():
     g = gap_probe.geometry(KinetixEnv("car_launch"))
     assert (g["chassis"], g["motor"], g["start"], g["end"], g["right"]) == (6, 0, 4, 5, True)
     np.testing.assert_allclose([g["edge"], g["far_edge"], g["gap"], g["drop"]], [1.79, 2.75, 0.96, 0.40], atol=0.01)
+    with pytest.raises(ValueError, match="h17_unicycle: the car and the goal stand on one platform"):
+        gap_probe.geometry(KinetixEnv("h17_unicycle"))
 
 
 def test_crossing_reads_the_edge_step_and_the_reach_above_the_goal():
