@@ -11,7 +11,8 @@ chassis got while still above the goal platform's top.
 
 Then the launch: the wheels forward from step 0 and the other bound motor (car_launch's arm, which carries the
 green shape) at full speed one way from step s to the end, for every s up to --max-on, noise off. Each plan
-that reaches the goal is then run --episodes times under the env's action noise.
+that reaches the goal, and each onset within 2 steps of one, is then run --episodes times under the env's
+action noise.
 
     python -m experiments.gap_probe car_launch --out experiments/results/kinetix/reruns/experts_s60/gap_car_launch.md
 """
@@ -113,6 +114,9 @@ def crossing(geo: dict, pos: np.ndarray, vel: np.ndarray) -> dict:
     return {"t": int(past[0]), "vx": float(abs(vel[past[0], 0])), "reach": reach}
 
 
+NEAR = 2  # the launch's noisy rates cover each noise-off hit and the onsets this close to it
+
+
 def launch(args, env: KinetixEnv, geo: dict, fwd: float) -> tuple[list[str], tuple | None]:
     """The launch section: which arm onsets reach the goal with the noise off, and how often under the noise;
     and the first plan that reached it, (arm dim, sign, onset), or None."""
@@ -125,7 +129,7 @@ def launch(args, env: KinetixEnv, geo: dict, fwd: float) -> tuple[list[str], tup
     lines = [f"## Launch: wheels {fwd:+.0f} throughout, the arm (motor dim {arm}) at +-1 from step s = 0.."
              f"{args.max_on}",
              "", "| arm | s reaching the goal, noise off (end step) | success under the env's noise, "
-             f"{args.episodes} episodes |", "|---|---|---|"]
+             f"{args.episodes} episodes (those s and the onsets within {NEAR} of them) |", "|---|---|---|"]
     first = None
     for sign in (-1.0, 1.0):
         ok, end = map(np.asarray, quiet(jnp.asarray(onsets), jnp.full(len(onsets), sign),
@@ -134,7 +138,8 @@ def launch(args, env: KinetixEnv, geo: dict, fwd: float) -> tuple[list[str], tup
         if first is None and hits:
             first = (arm, sign, hits[0])
         rates = []
-        for s in hits:
+        near = sorted({n for h in hits for n in range(h - NEAR, h + NEAR + 1) if 0 <= n <= args.max_on})
+        for s in near:  # the hits and their neighbours: how sharp the timing is once the noise is on
             succ, _ = noisy(jnp.full(args.episodes, s), jnp.full(args.episodes, sign),
                             jax.random.split(jax.random.PRNGKey(s), args.episodes))
             rates.append(f"s = {s}: {float(np.mean(succ)):.3f}")
