@@ -90,15 +90,21 @@ def make_run(env: KinetixEnv, motor: int, chassis: int, steps: int):
     return jax.jit(run)
 
 
+def launch_actions(steps: int, motor: int, fwd: float, arm: int, onset, sign) -> jax.Array:
+    """A launch plan's actions (steps, action_dim): the wheels at fwd throughout, the arm at sign from onset."""
+    t = jnp.arange(steps)[:, None]
+    dims = jnp.arange(NUM_MOTORS + NUM_THRUSTERS)[None, :]
+    return jnp.where(dims == motor, fwd, 0.0) + jnp.where((dims == arm) & (t >= onset), sign, 0.0)
+
+
 def make_launch(env: KinetixEnv, motor: int, fwd: float, arm: int):
-    """(onset, arm_sign, key) -> (success, end step): wheels at fwd throughout, the arm at arm_sign from onset."""
+    """(onset, arm_sign, key) -> (success, end step) of the launch plan, vmapped over its arguments."""
     def run(onset, sign, key):
         def body(ts, x):
-            t, k = x
-            a = jnp.zeros(NUM_MOTORS + NUM_THRUSTERS).at[motor].set(fwd).at[arm].set(jnp.where(t >= onset, sign, 0.0))
+            a, k = x
             return env.step(ts.state, a, k), None
-        keys = jax.random.split(key, env.max_steps)
-        ts = jax.lax.scan(body, env.reset(key), (jnp.arange(env.max_steps), keys))[0]
+        acts = launch_actions(env.max_steps, motor, fwd, arm, onset, sign)
+        ts = jax.lax.scan(body, env.reset(key), (acts, jax.random.split(key, env.max_steps)))[0]
         return ts.state.success, ts.state.t
     return jax.jit(jax.vmap(run))
 
@@ -152,15 +158,13 @@ def launch(args, env: KinetixEnv, geo: dict, fwd: float) -> tuple[list[str], tup
 def draw(env: KinetixEnv, motor: int, fwd: float, plan: tuple, path, n: int = 8) -> None:
     """n pictures of the launch plan's noise-off episode, evenly spaced from the start to its end step."""
     arm, sign, onset = plan
-    t = np.arange(env.max_steps)
-    acts = np.zeros((env.max_steps, NUM_MOTORS + NUM_THRUSTERS), np.float32)
-    acts[:, motor], acts[:, arm] = fwd, np.where(t >= onset, sign, 0.0)
+    acts = launch_actions(env.max_steps, motor, fwd, arm, onset, sign)
     ts0 = env.reset(jax.random.PRNGKey(0))
 
     def body(ts, a):
         nt = env.step(ts.state, a, jax.random.PRNGKey(0))
         return nt, nt.state
-    last, states = jax.jit(lambda a: jax.lax.scan(body, ts0, a))(jnp.asarray(acts))
+    last, states = jax.jit(lambda a: jax.lax.scan(body, ts0, a))(acts)
     end = int(last.t)
     steps = sorted({int(x) for x in np.linspace(0, end, n).round()})
     frames = [env.render(ts0.state if k == 0 else jax.tree.map(lambda x: x[k - 1], states)) for k in steps]
