@@ -1,35 +1,50 @@
 #!/usr/bin/env bash
-# GPU: does XLA's deterministic mode change what a Kinetix level does? Session 61 (H200) trained
-# h17_unicycle's experts under XLA_FLAGS=--xla_gpu_deterministic_ops=true: both seeds 0.00 there, in
-# training and in the stage's evaluation, while the same seeds under the default flags solve 1.00 (sessions
-# 40 and 61), and the flagged run's seed 0 solves .508 on a CPU
-# (experiments/results/kinetix_determinism_gpu/deterministic_ops_s61/). This probes one known-good expert
-# (h17_unicycle, 4 seeds, default flags) under three flag sets, in three processes on one GPU: the default,
-# deterministic ops, and deterministic ops with XLA's scatter rewrite off (the suspect: jax2d's engine
-# scatter-adds impulses over contact index pairs, which repeat).
-#   carry [".whl", "runs/s61_def4"]   runs/s61_def4/experts/h17_unicycle.npz (from session 61's experts.tgz)
-#   carry [".whl"]                    without it: trained here first (~2 min, default flags)
-#   bash experiments/gpu/det_physics.sh      -> $OUT/det_physics/{default,det,det_noscatter}.md, summary.txt
+# GPU: does an XLA flag change what a Kinetix level does, and where? Session 61 found that under
+# XLA_FLAGS=--xla_gpu_deterministic_ops=true one known-good h17_unicycle expert (4 seeds, default flags;
+# .998 on a CPU and on a GPU without the flag) succeeds in .004 of its episodes on an H100, with or without
+# XLA's scatter rewrite (experiments/results/kinetix_determinism_gpu/deterministic_ops_s61/). Per flag set,
+# in a process of its own on one GPU:
+#   - experiments.det_check trace: the physics alone (fixed actions) and the policy alone (fixed inputs);
+#     all traces are then compared with the first (the CPU's, if runs/det_cpu.npz is carried) -> compare.md
+#   - with DET_PROBES=1, experiments.expert_probe too (512 episodes) -> <name>.md, summary.txt
+# The flag sets: the default; deterministic ops; deterministic ops with the scatter rewrite off; autotuning
+# off alone (deterministic ops turns it off too, so this asks whether that part is the cause).
+#   carry [".whl", "runs/s61_def4", "runs/det_cpu.npz"]   the expert (session 61's experts.tgz) and a CPU
+#        trace of it, made here: python -m experiments.det_check trace h17_unicycle --run-dir runs/s61_def4
+#        --set ppo_seeds=4 --out runs/det_cpu.npz (57 s on the 2-core CPU)
+#   carry [".whl"]   without them: the expert is trained here first (~2 min, default flags), and the traces
+#        are compared with the GPU's default-flag trace
+#   bash experiments/gpu/det_physics.sh      -> $OUT/det_physics/
 source experiments/gpu/setup.sh
 run=${DET_RUN:-runs/s61_def4}
-mkdir -p $OUT/det_physics
+d=$OUT/det_physics
+mkdir -p $d
 if [ ! -f $run/experts/h17_unicycle.npz ]; then
   echo "$run/experts/h17_unicycle.npz not carried: training it here under the default flags"
-  XLA_FLAGS= python3 -m acnet_jax.kinetix --preset full --run-dir $run --out $OUT/det_physics/experts \
-    --stage experts --set subset=h17_unicycle ppo_seeds=4 > $OUT/det_physics/experts.log 2>&1 \
-    || { echo "experts failed"; tail -20 $OUT/det_physics/experts.log; exit 1; }
+  XLA_FLAGS= python3 -m acnet_jax.kinetix --preset full --run-dir $run --out $d/experts \
+    --stage experts --set subset=h17_unicycle ppo_seeds=4 > $d/experts.log 2>&1 \
+    || { echo "experts failed"; tail -20 $d/experts.log; exit 1; }
 fi
-probe() {  # name, XLA_FLAGS
+names=(default det det_noscatter autotune0)
+flags=("" "--xla_gpu_deterministic_ops=true"
+       "--xla_gpu_deterministic_ops=true --xla_gpu_enable_scatter_determinism_expander=false"
+       "--xla_gpu_autotune_level=0")
+one() {  # name, XLA_FLAGS: the trace, then the probe if asked; a failure is logged and skipped
   local t=$SECONDS
-  XLA_FLAGS="$2" python3 -m experiments.expert_probe h17_unicycle --run-dir $run --set ppo_seeds=4 \
-    --episodes ${DET_EPISODES:-512} --out $OUT/det_physics/$1.md > $OUT/det_physics/$1.log 2>&1 \
-    || { echo "$1 failed"; tail -20 $OUT/det_physics/$1.log; return 1; }
+  XLA_FLAGS="$2" python3 -m experiments.det_check trace h17_unicycle --run-dir $run --set ppo_seeds=4 \
+    --label "$1" --out $d/trace_$1.npz > $d/trace_$1.log 2>&1 \
+    || { echo "trace $1 failed"; tail -5 $d/trace_$1.log; return 1; }
+  if [ "${DET_PROBES:-0}" = 1 ]; then
+    XLA_FLAGS="$2" python3 -m experiments.expert_probe h17_unicycle --run-dir $run --set ppo_seeds=4 \
+      --episodes ${DET_EPISODES:-512} --out $d/$1.md > $d/$1.log 2>&1 \
+      || { echo "probe $1 failed"; tail -5 $d/$1.log; return 1; }
+  fi
   echo "$1 (XLA_FLAGS='$2'): $((SECONDS - t)) s"
 }
-probe default "" && probe det "--xla_gpu_deterministic_ops=true" || exit 1
-# the third may fail alone (an XLA without that flag refuses it by name, in its log)
-probe det_noscatter "--xla_gpu_deterministic_ops=true --xla_gpu_enable_scatter_determinism_expander=false"
-# each report's outcome table: success, died, timed out, mean return, ...
-for n in default det det_noscatter; do [ -f $OUT/det_physics/$n.md ] \
-  && echo "$n: $(grep -A2 '^| success' $OUT/det_physics/$n.md | tail -1)"; done \
-  | tee $OUT/det_physics/summary.txt
+for i in ${!names[@]}; do one "${names[$i]}" "${flags[$i]}"; done
+traces=$(for n in ${names[@]}; do [ -f $d/trace_$n.npz ] && echo $d/trace_$n.npz; done)
+[ -f runs/det_cpu.npz ] && traces="runs/det_cpu.npz $traces"
+python3 -m experiments.det_check compare $traces --out $d/compare.md > $d/compare.log 2>&1 \
+  && tail -n +3 $d/compare.md || { echo "compare failed"; tail -5 $d/compare.log; }
+for n in ${names[@]}; do [ -f $d/$n.md ] \
+  && echo "$n: $(grep -A2 '^| success' $d/$n.md | tail -1)"; done | tee $d/summary.txt

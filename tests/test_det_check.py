@@ -1,0 +1,78 @@
+"""experiments/det_check.py: the physics and the policy traced apart, and traces compared."""
+import jax
+import numpy as np
+import pytest
+
+from acnet_jax import kinetix, ppo
+from acnet_jax import kinetix_stages as ks
+from envs.kinetix import KinetixEnv
+from experiments import det_check
+
+
+def test_saved_steps_double_up_to_the_last():
+    assert det_check.saved_steps(1) == [1]
+    assert det_check.saved_steps(8) == [1, 2, 4, 8]
+    assert det_check.saved_steps(12) == [1, 2, 4, 8, 12]
+
+
+def _expert(tmp_path):
+    """A tiny-preset expert file of gears (random init), stored as the pipeline stores one."""
+    kp = ks.group_preset(kinetix.get_preset("tiny", ["subset=gears"]))
+    env = KinetixEnv("gears")
+    params = ppo.init_params(jax.random.PRNGKey(0), env.obs_dim, env.action_dim, ks.ppo_config(kp))
+    actor = jax.tree.map(lambda x: np.asarray(x)[None, None], params["actor"])  # (levels, kept slots, ...)
+    report = {"solve": [[0.0]], "random_solve": [0.0], "kept": [[0]], "mixture_solve": [0.0],
+              "final_train_success": [[0.0]], "compile_s": 1.0, "train_s": 1.0, "eval_s": 1.0, "env_steps": 1,
+              "env_steps_per_s": 1.0, "eval_env_steps": 1}
+    ks.save_experts(tmp_path, kp, {"actor": actor, "n_kept": np.array([1], np.int32)}, report)
+
+
+def test_trace_is_reproducible_and_compare_finds_a_changed_step(tmp_path):
+    """Two traces in one process agree exactly; a copy with one env's observation moved at step 4 shows that
+    size at step 4 only (later steps copied unchanged), 1 env of 4; a changed policy mean shows in its row."""
+    _expert(tmp_path)
+    args = ["trace", "gears", "--preset", "tiny", "--run-dir", str(tmp_path), "--envs", "4", "--steps", "6"]
+    det_check.main(args + ["--out", str(tmp_path / "a.npz")])
+    det_check.main(args + ["--label", "again", "--out", str(tmp_path / "b.npz")])
+    a, b = np.load(tmp_path / "a.npz"), np.load(tmp_path / "b.npz")
+    assert a["steps"].tolist() == [1, 2, 4, 6] and a["obs"].shape[:2] == (4, 4)
+    assert a["policy_mean"].shape == (8, 6) and str(b["label"]) == "again"
+    np.testing.assert_array_equal(a["obs"], b["obs"])
+    assert np.abs(a["obs"][1:] - a["obs"][:1]).max() > 0  # the physics moved between saved steps
+
+    obs = a["obs"].copy()
+    obs[2, 1, 5] += 0.25
+    pm = a["policy_mean"].copy()
+    pm[0, 0] -= 0.5
+    np.savez(tmp_path / "c.npz", label=np.array("moved"), steps=a["steps"], obs=obs, policy_mean=pm)
+    det_check.main(["compare", str(tmp_path / "a.npz"), str(tmp_path / "b.npz"), str(tmp_path / "c.npz"),
+                    "--out", str(tmp_path / "r.md")])
+    rows = (tmp_path / "r.md").read_text().splitlines()
+    assert "| after step | again | moved |" in rows
+    assert "| 2 | 0 (0% of envs > 1e-3) | 0 (0% of envs > 1e-3) |" in rows
+    assert "| 4 | 0 (0% of envs > 1e-3) | 0.25 (25% of envs > 1e-3) |" in rows
+    assert "| 6 | 0 (0% of envs > 1e-3) | 0 (0% of envs > 1e-3) |" in rows
+    assert "| policy mean (no physics) | 0 | 0.5 |" in rows
+
+
+def test_bad_input_is_refused_by_name(tmp_path):
+    """Checked before any expert is read or any file written; compare refuses a non-trace and mismatched
+    shapes."""
+    out = str(tmp_path / "x.npz")
+    args = ["trace", "gears", "--preset", "tiny", "--run-dir", str(tmp_path), "--out", out]
+    for bad in (["--steps", "0"], ["--envs", "-1"]):
+        with pytest.raises(SystemExit, match=f"{bad[0]} must be >= 1, got {bad[1]}"):
+            det_check.main(args + bad)
+    assert not (tmp_path / "x.npz").exists()
+    for name, steps in (("a", [1, 2]), ("b", [1, 2, 4])):
+        np.savez(tmp_path / f"{name}.npz", label=np.array(name), steps=np.array(steps),
+                 obs=np.zeros((len(steps), 2, 5)), policy_mean=np.zeros((4, 6)))
+    (tmp_path / "junk.npz").write_bytes(b"not an npz")
+    a, b, r = (str(tmp_path / n) for n in ("a.npz", "b.npz", "r.md"))
+    with pytest.raises(SystemExit, match="junk.npz: not a det_check trace"):
+        det_check.main(["compare", a, str(tmp_path / "junk.npz"), "--out", r])
+    with pytest.raises(SystemExit, match=r"b.npz: obs \(3, 2, 5\) at steps \[1, 2, 4\] do not match"):
+        det_check.main(["compare", a, b, "--out", r])
+    with pytest.raises(SystemExit, match="at least two traces"):
+        det_check.main(["compare", a, "--out", r])
+    assert not (tmp_path / "r.md").exists()
