@@ -1,12 +1,9 @@
 """experiments/det_check.py: the physics and the policy traced apart, and traces compared."""
-import jax
 import numpy as np
 import pytest
 
-from acnet_jax import kinetix, ppo
-from acnet_jax import kinetix_stages as ks
-from envs.kinetix import KinetixEnv
 from experiments import det_check
+from tests.test_expert_probe import save_random_gears_expert
 
 
 def test_saved_steps_double_up_to_the_last():
@@ -15,22 +12,10 @@ def test_saved_steps_double_up_to_the_last():
     assert det_check.saved_steps(12) == [1, 2, 4, 8, 12]
 
 
-def _expert(tmp_path):
-    """A tiny-preset expert file of gears (random init), stored as the pipeline stores one."""
-    kp = ks.group_preset(kinetix.get_preset("tiny", ["subset=gears"]))
-    env = KinetixEnv("gears")
-    params = ppo.init_params(jax.random.PRNGKey(0), env.obs_dim, env.action_dim, ks.ppo_config(kp))
-    actor = jax.tree.map(lambda x: np.asarray(x)[None, None], params["actor"])  # (levels, kept slots, ...)
-    report = {"solve": [[0.0]], "random_solve": [0.0], "kept": [[0]], "mixture_solve": [0.0],
-              "final_train_success": [[0.0]], "compile_s": 1.0, "train_s": 1.0, "eval_s": 1.0, "env_steps": 1,
-              "env_steps_per_s": 1.0, "eval_env_steps": 1}
-    ks.save_experts(tmp_path, kp, {"actor": actor, "n_kept": np.array([1], np.int32)}, report)
-
-
 def test_trace_is_reproducible_and_compare_finds_a_changed_step(tmp_path):
     """Two traces in one process agree exactly; a copy with one env's observation moved at step 4 shows that
     size at step 4 only (later steps copied unchanged), 1 env of 4; a changed policy mean shows in its row."""
-    _expert(tmp_path)
+    save_random_gears_expert(tmp_path)
     args = ["trace", "gears", "--preset", "tiny", "--run-dir", str(tmp_path), "--envs", "4", "--steps", "6"]
     det_check.main(args + ["--out", str(tmp_path / "a.npz")])
     det_check.main(args + ["--label", "again", "--out", str(tmp_path / "b.npz")])

@@ -18,9 +18,9 @@ def test_summary_splits_the_return_into_its_sparse_end_and_dense_shaping():
     assert expert_probe.summary({**out, "sparse": np.zeros(4)}, 0.1)["death_step"] is None
 
 
-def test_probe_reads_a_stored_expert_and_reports_its_std(tmp_path):
-    """A tiny-preset expert file (random init: log_std 0, std 1) of gears: the report names the bound dims
-    and the std; every episode ends one of three ways; a wrong knob or --episodes is refused."""
+def save_random_gears_expert(run_dir) -> None:
+    """A tiny-preset expert file of gears (random init: log_std 0, std 1), stored as the pipeline stores one
+    (also used by tests/test_det_check.py)."""
     kp = ks.group_preset(kinetix.get_preset("tiny", ["subset=gears"]))
     env = KinetixEnv("gears")
     params = ppo.init_params(jax.random.PRNGKey(0), env.obs_dim, env.action_dim, ks.ppo_config(kp))
@@ -28,7 +28,13 @@ def test_probe_reads_a_stored_expert_and_reports_its_std(tmp_path):
     report = {"solve": [[0.0]], "random_solve": [0.0], "kept": [[0]], "mixture_solve": [0.0],
               "final_train_success": [[0.0]], "compile_s": 1.0, "train_s": 1.0, "eval_s": 1.0, "env_steps": 1,
               "env_steps_per_s": 1.0, "eval_env_steps": 1}
-    ks.save_experts(tmp_path, kp, {"actor": actor, "n_kept": np.array([1], np.int32)}, report)
+    ks.save_experts(run_dir, kp, {"actor": actor, "n_kept": np.array([1], np.int32)}, report)
+
+
+def test_probe_reads_a_stored_expert_and_reports_its_std(tmp_path):
+    """A tiny-preset expert file (random init: log_std 0, std 1) of gears: the report names the bound dims
+    and the std; every episode ends one of three ways; a wrong knob or --episodes is refused."""
+    save_random_gears_expert(tmp_path)
     md = tmp_path / "probe.md"
     png = tmp_path / "frames.png"
     expert_probe.main(["gears", "--preset", "tiny", "--run-dir", str(tmp_path), "--episodes", "8", "--out", str(md),
