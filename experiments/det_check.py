@@ -24,9 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from acnet_jax import atomic_file, kinetix, pipeline, ppo
-from acnet_jax import kinetix_stages as ks
+from acnet_jax import atomic_file, pipeline, ppo
 from envs.kinetix import KinetixEnv
+from experiments.expert_probe import best_expert
 
 
 def saved_steps(steps: int) -> list[int]:
@@ -38,7 +38,7 @@ def saved_steps(steps: int) -> list[int]:
 def trace(env: KinetixEnv, actor: dict, n: int, steps: int) -> dict:
     """The physics alone and the policy alone on fixed inputs (fixed keys): numpy arrays."""
     k_act, k_env, k_obs = jax.random.split(jax.random.PRNGKey(0), 3)
-    ts = jax.vmap(env.reset)(jax.random.split(k_act, n))
+    ts = jax.vmap(env.reset)(jax.random.split(k_act, n))  # the key is unused: a level resets to itself
     actions = jax.random.uniform(k_act, (steps, n, env.action_dim), minval=-1.0, maxval=1.0)
 
     def step(ts, inp):
@@ -110,10 +110,7 @@ def main(argv=None) -> None:
     for name in ("envs", "steps"):
         if getattr(args, name) < 1:
             raise SystemExit(f"--{name} must be >= 1, got {getattr(args, name)}")
-    kp = ks.group_preset(kinetix.get_preset(args.preset, [f"subset={args.level}", *args.set]))
-    experts, _ = ks.load_experts(args.run_dir, kp)
-    env = KinetixEnv(args.level, kp.action_noise, kp.max_steps)
-    actor = jax.tree.map(lambda x: jnp.asarray(x[0, 0]), experts["actor"])  # slot 0: the best seed
+    env, actor, _ = best_expert(args.level, args.run_dir, args.preset, args.set)
     out = trace(env, actor, args.envs, args.steps)
     dev = jax.devices()[0]
     label = args.label or os.environ.get("XLA_FLAGS") or f"{dev.platform}:{dev.device_kind} default flags"

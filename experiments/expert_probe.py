@@ -81,6 +81,16 @@ def summary(out: dict, dense_scale: float) -> dict:
             "death_step": float(np.median(out["end_t"][died])) if died.any() else None}
 
 
+def best_expert(level: str, run_dir, preset: str, sets: list[str]) -> tuple:
+    """(env, the best seed's actor, the expert report) from run_dir/experts/<level>.npz, its knobs checked
+    against the preset's with `sets` applied, as any run's are."""
+    kp = ks.group_preset(kinetix.get_preset(preset, [f"subset={level}", *sets]))
+    experts, report = ks.load_experts(run_dir, kp)
+    env = KinetixEnv(level, kp.action_noise, kp.max_steps)
+    actor = jax.tree.map(lambda x: jnp.asarray(x[0, 0]), experts["actor"])  # slot 0: the best seed
+    return env, actor, report
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("level")
@@ -93,10 +103,7 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     if args.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
-    kp = ks.group_preset(kinetix.get_preset(args.preset, [f"subset={args.level}", *args.set]))
-    experts, report = ks.load_experts(args.run_dir, kp)
-    env = KinetixEnv(args.level, kp.action_noise, kp.max_steps)
-    actor = jax.tree.map(lambda x: jnp.asarray(x[0, 0]), experts["actor"])  # slot 0: the best seed
+    env, actor, report = best_expert(args.level, args.run_dir, args.preset, args.set)
     motors, thrusters = bound_dims(env)
     t0 = time.time()
     s = summary(outcomes(env, actor, jax.random.PRNGKey(0), args.episodes), float(env.env_params.dense_reward_scale))
