@@ -17,6 +17,7 @@ far its outputs are from the saved ones, so each part is judged on the same inpu
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
 
@@ -51,8 +52,9 @@ def run_part(f, state, manifolds, action, params):
     return jax.jit(jax.vmap(f, (0, 0, 0, None)))(state, manifolds, action, params)
 
 
-def make(env: KinetixEnv, n: int, k: int) -> dict:
-    """The saved inputs (state after k steps, its manifolds, an engine action) and each part's output."""
+def make(env: KinetixEnv, n: int, k: int, names=None) -> dict:
+    """The saved inputs (state after k steps, its manifolds, an engine action) and each part's output (all
+    parts, or those named)."""
     k_act, k_env, k_step = jax.random.split(jax.random.PRNGKey(0), 3)
     ts = jax.vmap(env.reset)(jax.random.split(k_act, n))
     acts = jax.random.uniform(k_act, (k, n, env.action_dim), minval=-1.0, maxval=1.0)
@@ -61,7 +63,8 @@ def make(env: KinetixEnv, n: int, k: int) -> dict:
         a, kk = inp
         return jax.vmap(env.step)(ts.state, a, jax.random.split(kk, n)), None
 
-    ts, _ = jax.jit(lambda ts: jax.lax.scan(step, ts, (acts, jax.random.split(k_env, k))))(ts)
+    if k:
+        ts, _ = jax.jit(lambda ts: jax.lax.scan(step, ts, (acts, jax.random.split(k_env, k))))(ts)
     state = ts.state.env
     raw = jax.vmap(env.process_action)(jax.random.uniform(k_step, (n, env.action_dim), minval=-1.0),
                                        jax.random.split(k_step, n))
@@ -69,7 +72,8 @@ def make(env: KinetixEnv, n: int, k: int) -> dict:
     action = jax.vmap(lambda a, s: kenv.action_type.process_action(a, s, kenv.static_env_params))(raw, state)
     fs = parts(env)
     manifolds = run_part(fs["manifolds"], state, None, action, env.env_params)
-    out = {name: run_part(f, state, manifolds, action, env.env_params) for name, f in fs.items()}
+    out = {name: run_part(f, state, manifolds, action, env.env_params) for name, f in fs.items()
+           if not names or name in names}
     return {"inputs": (state, manifolds, action), "outputs": out}
 
 
@@ -77,13 +81,15 @@ def to_npz(saved: dict, level: str, k: int) -> dict:
     flat = {f"in/{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(saved["inputs"]))}
     for name, o in saved["outputs"].items():
         flat.update({f"out/{name}/{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(o))})
-    return {**flat, "level": np.array(level), "k": np.array(k), "label": np.array(default_label())}
+    return {**flat, "level": np.array(level), "k": np.array(k), "label": np.array(default_label()),
+            "parts": np.array(list(saved["outputs"])), "envs": np.array(saved["inputs"][2].shape[0])}
 
 
 def from_npz(z, env: KinetixEnv) -> dict:
     """The saved pytrees, rebuilt on the structures this code makes (checked leaf by leaf)."""
-    n = z["in/0"].shape[0]
-    shapes = jax.eval_shape(lambda: make_structs(env, n))
+    n = int(z["envs"])
+    names = [str(x) for x in z["parts"]]
+    shapes = jax.eval_shape(lambda: make_structs(env, n, names))
     def rebuild(tree, prefix):
         leaves, treedef = jax.tree.flatten(tree)
         got = [z[f"{prefix}/{i}"] if f"{prefix}/{i}" in z else None for i in range(len(leaves))]
@@ -96,13 +102,14 @@ def from_npz(z, env: KinetixEnv) -> dict:
             "outputs": {name: rebuild(o, f"out/{name}") for name, o in shapes["outputs"].items()}}
 
 
-def make_structs(env: KinetixEnv, n: int) -> dict:
+def make_structs(env: KinetixEnv, n: int, names) -> dict:
     """make's output structure without the k steps (for eval_shape)."""
     state = jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *jnp.shape(x))), env.level)
     action = jnp.zeros((n, env.static_params.num_joints + env.static_params.num_thrusters))
     fs = parts(env)
     m = jax.vmap(fs["manifolds"], (0, None, None, None))(state, None, None, env.env_params)
-    out = {name: jax.vmap(f, (0, 0, 0, None))(state, m, action, env.env_params) for name, f in fs.items()}
+    out = {name: jax.vmap(f, (0, 0, 0, None))(state, m, action, env.env_params) for name, f in fs.items()
+           if name in names}
     return {"inputs": (state, m, action), "outputs": out}
 
 
@@ -126,7 +133,7 @@ def check(saved: dict, env: KinetixEnv, names=None) -> list[tuple[str, float, fl
     state, m, action = saved["inputs"]
     rows = []
     for name, f in parts(env).items():
-        if names and name not in names:
+        if name not in saved["outputs"] or (names and name not in names):
             continue
         t = time.perf_counter()
         got = jax.block_until_ready(run_part(f, state, m, action, env.env_params))
@@ -142,13 +149,26 @@ def report(rows, label: str, ref_label: str, n: int, k: int) -> str:
             f"s (compile + run) |\n|---|---|---|---|---|\n{body}\n")
 
 
+@functools.lru_cache(maxsize=4)
+def level_env(level: str) -> KinetixEnv:
+    return KinetixEnv(level)  # kept: building one compiles its observation (~6 s on a CPU)
+
+
+def check_parts(env: KinetixEnv, names) -> None:
+    known = list(parts(env))
+    bad = [p for p in names or [] if p not in known]
+    if bad:
+        raise SystemExit(f"unknown part(s) {bad}; parts: {known}")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
     mk = sub.add_parser("make")
     mk.add_argument("level")
     mk.add_argument("--envs", type=int, default=64)
-    mk.add_argument("--steps", type=int, default=8, help="steps before the saved state")
+    mk.add_argument("--steps", type=int, default=8, help="steps before the saved state (0: the level)")
+    mk.add_argument("--parts", nargs="*", help="only these parts (default: all)")
     mk.add_argument("--out", required=True, help=".npz")
     ck = sub.add_parser("check")
     ck.add_argument("saved", help="make's .npz")
@@ -158,29 +178,26 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     command = f"`python -m experiments.det_stages {' '.join(sys.argv[1:] if argv is None else argv)}`; "
     if args.cmd == "make":
-        for name in ("envs", "steps"):
-            if getattr(args, name) < 1:
-                raise SystemExit(f"--{name} must be >= 1, got {getattr(args, name)}")
-        env = KinetixEnv(args.level)
-        flat = to_npz(make(env, args.envs, args.steps), args.level, args.steps)
+        if args.envs < 1 or args.steps < 0:
+            raise SystemExit(f"--envs must be >= 1 and --steps >= 0, got {args.envs} and {args.steps}")
+        env = level_env(args.level)
+        check_parts(env, args.parts)
+        flat = to_npz(make(env, args.envs, args.steps, args.parts), args.level, args.steps)
         with atomic_file.atomic_open(args.out, "wb") as f:
             np.savez(f, **flat)
         print(f"wrote {args.out}: {args.level}, {args.envs} envs after {args.steps} steps, {len(flat)} arrays")
         return
     try:
         z = dict(np.load(args.saved))
-        level, k, ref_label = str(z["level"]), int(z["k"]), str(z["label"])
+        level, k, ref_label, n, _ = str(z["level"]), int(z["k"]), str(z["label"]), int(z["envs"]), z["parts"]
     except (OSError, ValueError, KeyError) as e:
         raise SystemExit(f"{args.saved}: not a det_stages file ({e})")
-    env = KinetixEnv(level)
-    known = list(parts(env))
-    bad = [p for p in args.parts or [] if p not in known]
-    if bad:
-        raise SystemExit(f"unknown part(s) {bad}; parts: {known}")
+    env = level_env(level)
+    check_parts(env, args.parts)
     saved = from_npz(z, env)
     rows = check(saved, env, args.parts)
     text = (command + f"{pipeline.provenance_text()}.\n\n"
-            + report(rows, args.label or default_label(), ref_label, z["in/0"].shape[0], k))
+            + report(rows, args.label or default_label(), ref_label, n, k))
     atomic_file.write_text(args.out, text)
     print(text)
 
