@@ -1,0 +1,97 @@
+"""A self-contained test (jax and numpy only) of a vmapped `x.at[i].add(u)` under an XLA flag set, for a
+report upstream. Session 63 found that with XLA_FLAGS=--xla_gpu_deterministic_ops=true on an H100 (jax 0.11.2)
+this scatter-add is wrong in 63 of 64 envs when each env's x is a vector of scalars (one angular velocity per
+body, as in jax2d's motors), and right when each env's x holds 2-d rows (velocities) or runs unbatched
+(experiments/results/kinetix_determinism_gpu/det_stages_s63/). This tells which indices and shapes break it:
+every cell is the largest |error| against a numpy loop, with the envs past 1e-4 out of all.
+
+    XLA_FLAGS=--xla_gpu_deterministic_ops=true python -m experiments.scatter_repro [--out X.md]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ENVS, BODIES, UPDATES = 64, 12, 12
+
+
+def index_rows(kind: str, rng) -> np.ndarray:
+    """(ENVS, UPDATES) int32 indices into BODIES, each env its own row."""
+    if kind == "one env's row for all":
+        return np.tile(rng.integers(0, BODIES, UPDATES), (ENVS, 1)).astype(np.int32)
+    unique = kind == "unique, in range"
+    rows = [rng.permutation(BODIES)[:UPDATES] if unique else rng.integers(0, BODIES, UPDATES)
+            for _ in range(ENVS)]
+    idx = np.array(rows, np.int32)
+    if kind == "repeated, some past the end":
+        idx[:, :3] = [BODIES, BODIES + 1, BODIES + 5]
+    elif kind == "repeated, some negative":
+        idx[:, :3] = [-1, -2, -1]
+    return idx
+
+
+KINDS = ("unique, in range", "repeated, in range", "one env's row for all", "repeated, some past the end",
+         "repeated, some negative")
+
+
+def reference(x, idx, u):
+    out, n = x.copy(), x.shape[1]
+    for b in range(x.shape[0]):
+        for k, i in enumerate(idx[b]):
+            i = i + n if i < 0 else i
+            if 0 <= i < n:
+                out[b, i] += u[b, k]
+    return out
+
+
+# Shapes of each env's x: (BODIES,) scalars, (BODIES, 2) rows, and (BODIES, 1) (the scalars as 1-wide rows).
+FORMS = {
+    "scalars (envs, bodies)": lambda a: a,
+    "rows (envs, bodies, 2)": lambda a: np.stack([a, -a], -1),
+    "scalars as (envs, bodies, 1)": lambda a: a[..., None],
+}
+
+
+def cell(kind: str, form: str, seed: int = 0, op=lambda x, i, u: x.at[i].add(u)) -> tuple[float, int]:
+    """(largest |error| of the jitted, vmapped `op` against the loop, envs past 1e-4)."""
+    rng = np.random.default_rng(seed)
+    idx = index_rows(kind, rng)
+    shape = FORMS[form]
+    x = shape(rng.normal(size=(ENVS, BODIES)).astype(np.float32))
+    u = shape(rng.normal(size=(ENVS, UPDATES)).astype(np.float32))
+    got = np.asarray(jax.jit(jax.vmap(op))(x, idx, u))
+    err = np.abs(got - reference(x, idx, u)).reshape(ENVS, -1).max(axis=1)
+    return float(err.max()), int((err > 1e-4).sum())
+
+
+def table() -> str:
+    head = "| indices | " + " | ".join(FORMS) + " |\n|---" + "|---" * len(FORMS) + "|\n"
+    rows = []
+    for kind in KINDS:
+        cells = [cell(kind, form) for form in FORMS]
+        rows.append(f"| {kind} | " + " | ".join(f"{e:.2g} ({n}/{ENVS})" for e, n in cells) + " |")
+    dev = jax.devices()[0]
+    flags = os.environ.get("XLA_FLAGS", "")
+    return (f"jax {jax.__version__}, {dev.platform}:{dev.device_kind}, XLA_FLAGS={flags!r}: "
+            f"`jax.jit(jax.vmap(lambda x, i, u: x.at[i].add(u)))`, {ENVS} envs, {BODIES} bodies, {UPDATES} "
+            "updates per env; largest |error| against a numpy loop (envs past 1e-4)\n\n"
+            + head + "\n".join(rows) + "\n")
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", help="also write the table here")
+    args = ap.parse_args(argv)
+    text = table()
+    if args.out:
+        with open(args.out, "w") as f:  # not atomic_file: this file imports nothing of ours, to paste upstream
+            f.write(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
