@@ -68,6 +68,25 @@ def cell(kind: str, form: str, seed: int = 0, op=lambda x, i, u: x.at[i].add(u))
     return float(err.max()), int((err > 1e-4).sum())
 
 
+def collided_envs(idx: np.ndarray, bodies: int = BODIES) -> list[int]:
+    """The envs that a flattened (env * bodies + index) scatter without per-env bounds would corrupt: env b,
+    where an index of env b - 1 past the end (bodies + j) lands on a body j that env b itself updates.
+    Session 63's model of the deterministic mode's failure, made after the GPU run (see its README)."""
+    out = []
+    for b in range(1, idx.shape[0]):
+        mine = {i + bodies if i < 0 else i for i in idx[b].tolist()}
+        if mine & {i - bodies for i in idx[b - 1].tolist() if bodies <= i < 2 * bodies}:
+            out.append(b)
+    return out
+
+
+def predicted() -> str:
+    """Per index kind, how many envs `collided_envs` says a scatter corrupts (computed, no scatter run)."""
+    hit = {kind: collided_envs(index_rows(kind, np.random.default_rng(0))) for kind in KINDS}
+    rows = [f"| {kind} | {len(hit[kind])}/{ENVS} |" for kind in KINDS]
+    return "| indices | envs the collision model corrupts |\n|---|---|\n" + "\n".join(rows) + "\n"
+
+
 def table() -> str:
     head = "| indices | " + " | ".join(FORMS) + " |\n|---" + "|---" * len(FORMS) + "|\n"
     rows = []
@@ -85,8 +104,9 @@ def table() -> str:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", help="also write the table here")
+    ap.add_argument("--predict", action="store_true", help="the collision model's counts (runs no scatter)")
     args = ap.parse_args(argv)
-    text = table()
+    text = predicted() if args.predict else table()
     if args.out:
         with open(args.out, "w") as f:  # not atomic_file: this file imports nothing of ours, to paste upstream
             f.write(text)

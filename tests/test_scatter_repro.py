@@ -19,3 +19,11 @@ def test_loop_semantics_and_the_table_tell_a_wrong_scatter():
     assert err > 0.1 and bad > sr.ENVS // 2
     text = sr.table()
     assert text.count("\n| ") == len(sr.KINDS) + 1 and "| unique, in range | 0 (0/64) |" in text
+
+
+def test_collision_model_marks_the_env_after_an_index_past_the_end():
+    # env 0 updates body 2 and (past the end of 3 bodies) 3 + 1; env 1 updates body 1: hit; env 2 body 0: not
+    idx = np.array([[2, 4], [1, 1], [0, -1]])
+    assert sr.collided_envs(idx, bodies=3) == [1]
+    assert sr.collided_envs(np.array([[5, 0], [2, 2]]), bodies=3) == [1]  # 5 = 3 + 2 lands on env 1's body 2
+    assert "| repeated, in range | 0/64 |" in sr.predicted()
