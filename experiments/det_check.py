@@ -14,6 +14,8 @@ Session 62 found the physics at fault (experiments/results/kinetix_determinism_g
 bodies' velocities with vmapped `.at[i].add`, whose index rows repeat bodies and point past the array
 (joints to circles). It runs such scatters on fixed data and compares them with a numpy loop; with the
 mode on, XLA rewrites scatters into deterministic forms, and it has shipped wrong batched rewrites before.
+Session 63 found the scalar case wrong under the mode, and why: indices past the end
+(experiments/scatter_repro.py, experiments/results/kinetix_determinism_gpu/det_stages_s63/).
 
     XLA_FLAGS=... python -m experiments.det_check trace h17_unicycle --run-dir runs/s62_det \
         --set ppo_seeds=4 --out runs/det_default.npz
@@ -32,6 +34,7 @@ import numpy as np
 
 from acnet_jax import atomic_file, pipeline, ppo
 from envs.kinetix import KinetixEnv
+from experiments import scatter_repro
 from experiments.expert_probe import best_expert
 
 
@@ -103,15 +106,7 @@ def scatter_cases(envs: int = 64, bodies: int = 12, seed: int = 0) -> dict:
             "u": rng.normal(size=(envs, row.size, 2)).astype(np.float32)}
 
 
-def scatter_reference(x: np.ndarray, idx: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """x.at[idx].add(u) per env, by a loop: JAX's semantics (one wrap of a negative index, then drop)."""
-    out, n = x.copy(), x.shape[1]
-    for b in range(x.shape[0]):
-        for k, i in enumerate(idx[b]):
-            i = i + n if i < 0 else i
-            if 0 <= i < n:
-                out[b, i] += u[b, k]
-    return out
+scatter_reference = scatter_repro.reference  # x.at[idx].add(u) per env, by a loop
 
 
 def scatter_check(add=lambda x, i, u: x.at[i].add(u)) -> list[tuple[str, float, list[int]]]:

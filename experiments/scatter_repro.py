@@ -38,7 +38,9 @@ KINDS = ("unique, in range", "repeated, in range", "one env's row for all", "rep
          "repeated, some negative")
 
 
-def reference(x, idx, u):
+def reference(x: np.ndarray, idx: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """x.at[idx].add(u) per env (leading axis), by a loop: JAX's semantics (one wrap of a negative index, then
+    drop). Also det_check's reference."""
     out, n = x.copy(), x.shape[1]
     for b in range(x.shape[0]):
         for k, i in enumerate(idx[b]):
