@@ -4,7 +4,7 @@ to 0.33 on an H100, where a CPU and the GPU's default agree to 2.4e-07
 (experiments/results/kinetix_determinism_gpu/det_physics_s62/). This runs the step's parts one by one.
 
 `make` (on a reference machine, e.g. this CPU): n envs of a level stepped k times with fixed uniform actions
-(det_check trace's), then each part of jax2d's `PhysicsEngine.step` applied to that state alone, jitted and
+and noise keys, then each part of jax2d's `PhysicsEngine.step` applied to that state alone, jitted and
 vmapped over the envs as the rollouts are: the collision manifolds, the three contact warm starts, the joints'
 warm start, one joint pass, the three contact solver passes, the whole engine step (gravity, motors and
 thrusters are only inside it) and Kinetix's env step (2 engine steps and the observation). Every input and
@@ -195,6 +195,9 @@ def main(argv=None) -> None:
     env = level_env(level)
     check_parts(env, args.parts)
     saved = from_npz(z, env)
+    unsaved = [p for p in args.parts or [] if p not in saved["outputs"]]
+    if unsaved:
+        raise SystemExit(f"part(s) {unsaved} not in {args.saved}, which holds {list(saved['outputs'])}")
     rows = check(saved, env, args.parts)
     text = (command + f"{pipeline.provenance_text()}.\n\n"
             + report(rows, args.label or default_label(), ref_label, n, k))

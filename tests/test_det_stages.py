@@ -37,6 +37,8 @@ def test_a_rerun_agrees_exactly_and_a_moved_output_is_found(tmp_path):
         det_stages.main(["check", str(tmp_path / "bad.npz"), "--out", str(tmp_path / "x.md")])
     with pytest.raises(SystemExit, match=r"unknown part\(s\) \['joint'\]"):
         det_stages.main(["check", str(saved), "--parts", "joint", "--out", str(tmp_path / "x.md")])
+    with pytest.raises(SystemExit, match=r"part\(s\) \['joints pass'\] not in"):
+        det_stages.main(["check", str(saved), "--parts", "joints pass", "--out", str(tmp_path / "x.md")])
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(SystemExit, match="not a det_stages file"):
         det_stages.main(["check", str(tmp_path / "junk.npz"), "--out", str(tmp_path / "x.md")])
