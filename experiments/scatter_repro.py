@@ -31,11 +31,16 @@ def index_rows(kind: str, rng) -> np.ndarray:
         idx[:, :3] = [BODIES, BODIES + 1, BODIES + 5]
     elif kind == "repeated, some negative":
         idx[:, :3] = [-1, -2, -1]
+    elif kind == ZERO_PAST_END:
+        idx[:, :6] = [BODIES, BODIES + 1, 0, 0, 0, 0]
     return idx
 
 
+# jax2d's motors (h17_unicycle's joints): torques added at b_index = [12, 13, 0, 0, 0, 0] into the polygons,
+# masked to 0 where the index is a circle's (past the end). Does an update of 0 past the end still corrupt?
+ZERO_PAST_END = "as jax2d's motors: past the end, with updates of 0"
 KINDS = ("unique, in range", "repeated, in range", "one env's row for all", "repeated, some past the end",
-         "repeated, some negative")
+         "repeated, some negative", ZERO_PAST_END)
 
 
 def reference(x: np.ndarray, idx: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -64,7 +69,8 @@ def cell(kind: str, form: str, seed: int = 0, op=lambda x, i, u: x.at[i].add(u))
     idx = index_rows(kind, rng)
     shape = FORMS[form]
     x = shape(rng.normal(size=(ENVS, BODIES)).astype(np.float32))
-    u = shape(rng.normal(size=(ENVS, UPDATES)).astype(np.float32))
+    u = rng.normal(size=(ENVS, UPDATES)).astype(np.float32)
+    u = shape(np.where(idx >= BODIES, 0.0, u).astype(np.float32) if kind == ZERO_PAST_END else u)
     got = np.asarray(jax.jit(jax.vmap(op))(x, idx, u))
     err = np.abs(got - reference(x, idx, u)).reshape(ENVS, -1).max(axis=1)
     return float(err.max()), int((err > 1e-4).sum())
