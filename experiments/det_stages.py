@@ -72,8 +72,8 @@ def make(env: KinetixEnv, n: int, k: int, names=None) -> dict:
     action = jax.vmap(lambda a, s: kenv.action_type.process_action(a, s, kenv.static_env_params))(raw, state)
     fs = parts(env)
     manifolds = run_part(fs["manifolds"], state, None, action, env.env_params)
-    out = {name: run_part(f, state, manifolds, action, env.env_params) for name, f in fs.items()
-           if not names or name in names}
+    out = {name: manifolds if name == "manifolds" else run_part(f, state, manifolds, action, env.env_params)
+           for name, f in fs.items() if not names or name in names}
     return {"inputs": (state, manifolds, action), "outputs": out}
 
 
@@ -89,7 +89,7 @@ def from_npz(z, env: KinetixEnv) -> dict:
     """The saved pytrees, rebuilt on the structures this code makes (checked leaf by leaf)."""
     n = int(z["envs"])
     names = [str(x) for x in z["parts"]]
-    shapes = jax.eval_shape(lambda: make_structs(env, n, names))
+    shapes = jax.eval_shape(lambda: make(env, n, 0, names))  # the structures, traced only
     def rebuild(tree, prefix):
         leaves, treedef = jax.tree.flatten(tree)
         got = [z[f"{prefix}/{i}"] if f"{prefix}/{i}" in z else None for i in range(len(leaves))]
@@ -100,17 +100,6 @@ def from_npz(z, env: KinetixEnv) -> dict:
         return jax.tree.unflatten(treedef, [jnp.asarray(g) for g in got])
     return {"inputs": rebuild(shapes["inputs"], "in"),
             "outputs": {name: rebuild(o, f"out/{name}") for name, o in shapes["outputs"].items()}}
-
-
-def make_structs(env: KinetixEnv, n: int, names) -> dict:
-    """make's output structure without the k steps (for eval_shape)."""
-    state = jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *jnp.shape(x))), env.level)
-    action = jnp.zeros((n, env.static_params.num_joints + env.static_params.num_thrusters))
-    fs = parts(env)
-    m = jax.vmap(fs["manifolds"], (0, None, None, None))(state, None, None, env.env_params)
-    out = {name: jax.vmap(f, (0, 0, 0, None))(state, m, action, env.env_params) for name, f in fs.items()
-           if name in names}
-    return {"inputs": (state, m, action), "outputs": out}
 
 
 def distance(got, want) -> tuple[float, np.ndarray, int]:
