@@ -59,11 +59,13 @@ def test_probe_reads_a_stored_expert_and_reports_its_std(tmp_path):
 def test_episode_states_start_at_reset_stop_at_the_end_and_render():
     """The filmstrip's states: the reset state first, one per step, t frozen at the end; a picture of one is an
     RGB image of the level (background and at least two shape colours)."""
-    env = KinetixEnv("gears", max_steps=12)
-    actor = ppo.init_params(jax.random.PRNGKey(0), env.obs_dim, env.action_dim, ppo.PPOConfig())["actor"]
+    # the tiny preset's env and actor shapes, as the probe test's --frames: the same program (the suite's cache)
+    kp = kinetix.get_preset("tiny")
+    env = KinetixEnv("gears", kp.action_noise, kp.max_steps)
+    actor = ppo.init_params(jax.random.PRNGKey(0), env.obs_dim, env.action_dim, ks.ppo_config(kp))["actor"]
     states, end = expert_probe.episode(env, actor, jax.random.PRNGKey(1))
-    assert 1 <= end <= 12
-    np.testing.assert_array_equal(states.t, np.minimum(np.arange(13), end))
+    assert 1 <= end <= kp.max_steps
+    np.testing.assert_array_equal(states.t, np.minimum(np.arange(kp.max_steps + 1), end))
     first = env.render(jax.tree.map(lambda x: x[0], states))
     assert first.dtype == np.uint8 and first.ndim == 3 and first.shape[2] == 3
     np.testing.assert_array_equal(first, env.render(env.reset(jax.random.PRNGKey(2)).state))
