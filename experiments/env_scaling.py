@@ -6,8 +6,10 @@ per env at bigger batches. This compiles the env-only program (random commands, 
 the sweep's calls use, times it on the default device, and sums each call's env steps over the rate at its
 batch: the sweep's run time if the policy cost nothing (a lower bound up to the rates' noise; the policy in
 the loop ran at .85 of env-only on h17_unicycle at 2048 envs, session 63). Compile time is not in it.
+`--sweep-s S` then runs the sweep itself (kinetix_sweep.run_sweep) on untrained policies for S seconds: the
+rate of each scheme it reaches, with the policy in the loop, at the sweep's own batches.
 
-    python -m experiments.env_scaling --out FILE.md [--steps 64] [--set eval_envs=2048 ...]
+    python -m experiments.env_scaling --out FILE.md [--steps 64] [--sweep-s 240] [--set eval_envs=2048 ...]
 """
 from __future__ import annotations
 
@@ -18,7 +20,12 @@ import math
 import time
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
+from acnet_jax import acnet as acnet_lib
+from acnet_jax import data, model, pipeline
+from acnet_jax import kinetix_stages as ks
 from acnet_jax import kinetix_sweep as kw
 from acnet_jax.kinetix import get_preset
 from acnet_jax.kinetix_stages import KinetixPreset, padded, shard_leading
@@ -33,6 +40,15 @@ def call_shapes(kp: KinetixPreset) -> list[tuple[int, int]]:
     L = len(kp.levels)
     return [(c.n * len(c.run), L * c.n * len(c.run) * math.ceil(kp.max_steps / c.e) * c.e)
             for c in kw.plan_calls(kp, kw.work_items(kp)) if c.run]
+
+
+def scheme_steps(kp: KinetixPreset) -> dict[str, int]:
+    """Env steps of kp's whole sweep by the scheme whose calls compute them (sync's come with naive's)."""
+    out: dict[str, int] = {}
+    for c in kw.plan_calls(kp, kw.work_items(kp)):
+        if c.run:
+            out[c.scheme] = out.get(c.scheme, 0) + len(kp.levels) * c.n * len(c.run) * math.ceil(kp.max_steps / c.e) * c.e
+    return out
 
 
 def headline(kp: KinetixPreset) -> KinetixPreset:
@@ -72,18 +88,73 @@ def measure(kp: KinetixPreset, sizes: list[int], steps: int, log=print) -> dict[
     return out
 
 
-def report(kp: KinetixPreset, rates: dict[int, dict], steps: int, device: str, command: str) -> str:
-    proj = projection(kp, {n: r["env_steps_per_s"] for n, r in rates.items()})
-    lines = [f"# Kinetix env-only stepping against batch size ({len(kp.levels)} levels)", "",
-             f"Device: {device}. Command: `{command}`. {steps} steps per timed run, after a warm-up run of the "
-             "same program.", "", "| envs per level | envs in all | env-steps/s | compile s |", "|---|---|---|---|"]
-    lines += [f"| {n} | {r['envs']} | {r['env_steps_per_s']:,.0f} | {r['compile_s']:.1f} |"
-              for n, r in sorted(rates.items())]
-    lines += ["", f"The sweep at eval_envs={kp.eval_envs}, bid_eval_envs={kp.bid_eval_envs}, max_delay_batch="
-              f"{kp.max_delay_batch}, with each call at the physics' rate for its batch (no policy, no compile):",
-              "", "| cells | calls | env steps | seconds | minutes |", "|---|---|---|---|---|"]
-    lines += [f"| {k} | {v['calls']} | {v['env_steps'] / 1e6:,.1f}M | {v['seconds']:,.0f} | {v['seconds'] / 60:.1f} |"
-              for k, v in proj.items()]
+def untrained_run(kp: KinetixPreset, env, key) -> pipeline.Run:
+    """Every scheme's policies at their init, stacked over kp's levels (padded, sharded) as train_policies
+    stacks trained ones, with identity normalisation. A sweep's speed does not depend on the weights: every
+    step of every env is computed, after an episode's end too (rollout freezes the state by a select)."""
+    p = ks.policy_preset(kp)
+    cfg = pipeline.model_config(p, env)
+    lp = padded(len(kp.levels))
+    keys = shard_leading(jax.random.split(key, len(kp.levels)), lp)
+    base = jax.vmap(lambda k: model.init(k, cfg))(keys)
+    frozen, head = acnet_lib.split(base)
+    acn = {"pool": head["pool"], "acnet": jax.vmap(lambda k, pool: acnet_lib.init(k, cfg, p.acnet, pool))(
+        keys, head["pool"])}
+    ones = lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (lp, *np.shape(x)))  # noqa: E731
+    stats = data.NormStats(ones(-np.ones(env.obs_dim)), ones(np.ones(env.obs_dim)), ones(ks.ACT_LO), ones(ks.ACT_HI))
+    return pipeline.Run(p, cfg, shard_leading(stats, lp), base, base, frozen, acn, base)
+
+
+def sweep_rate(kp: KinetixPreset, budget_s: float, log=print) -> dict:
+    """kinetix_sweep.run_sweep itself on untrained policies (kp's levels, episodes and cells) until budget_s
+    has passed: its timing (per-scheme env-steps/s with the policy in the loop, calls, compile). With
+    kp.delays = (1,) and grid headline it is one call per scheme at e = 1 (sync's at d = 0)."""
+    from envs.kinetix import KinetixEnv, stack_levels
+
+    envs = [KinetixEnv(lv, action_noise=kp.action_noise, max_steps=kp.max_steps) for lv in kp.levels]
+    levels = shard_leading(stack_levels(envs), padded(len(envs)))
+    key = jax.random.PRNGKey(kp.seed)
+    run = untrained_run(kp, envs[0], key)
+    _, timing = kw.run_sweep(dataclasses.replace(kp, sweep_budget_s=budget_s), envs[0], levels, run, key, log=log)
+    return timing
+
+
+def report(kp: KinetixPreset, rates: dict[int, dict], steps: int, device: str, command: str,
+           timing: dict | None = None, budget_s: float = 0.0, sweep_delays=(), rate_grid: str = "") -> str:
+    lines = [f"# Kinetix's sweep speed against batch size ({len(kp.levels)} levels)", "",
+             f"Device: {device}. Command: `{command}`. Code: {pipeline.provenance_text()}.", "",
+             f"The sweep: eval_envs={kp.eval_envs}, bid_eval_envs={kp.bid_eval_envs}, max_delay_batch="
+             f"{kp.max_delay_batch}, grid={kp.grid}, max_steps={kp.max_steps}, schemes {', '.join(kp.schemes)}."]
+    if rates:
+        proj = projection(kp, {n: r["env_steps_per_s"] for n, r in rates.items()})
+        lines += ["", f"Env-only stepping (random commands, no policy), {steps} steps per timed run after a warm-up "
+                  "run of the same program:", "", "| envs per level | envs in all | env-steps/s | compile s |",
+                  "|---|---|---|---|"]
+        lines += [f"| {n} | {r['envs']} | {r['env_steps_per_s']:,.0f} | {r['compile_s']:.1f} |"
+                  for n, r in sorted(rates.items())]
+        lines += ["", "The sweep with each call at the physics' rate for its batch (no policy, no compile):", "",
+                  "| cells | calls | env steps | seconds | minutes |", "|---|---|---|---|---|"]
+        lines += [f"| {k} | {v['calls']} | {v['env_steps'] / 1e6:,.1f}M | {v['seconds']:,.0f} | "
+                  f"{v['seconds'] / 60:.1f} |" for k, v in proj.items()]
+    if timing:
+        lines += ["", f"The sweep itself (`kinetix_sweep.run_sweep`, untrained policies: the speed does not depend "
+                  f"on the weights) on delays {','.join(map(str, sweep_delays))} ({rate_grid}), no new call after "
+                  f"{budget_s:.0f} s: {timing['calls']} calls in {timing['run_s']:.0f} s of running, "
+                  f"{timing['compile_s']:.0f} s of compile (side by side), {timing['env_steps'] / 1e6:,.1f}M env "
+                  "steps. Each scheme's share of the sweep above (the full grid and its headline), at the rate its "
+                  "calls ran:", "", "| scheme | env-steps/s | grid env steps | grid minutes | headline env steps | "
+                  "headline minutes |", "|---|---|---|---|---|---|"]
+        grid, head = scheme_steps(kp), scheme_steps(headline(kp))
+        mins = {"grid": 0.0, "headline": 0.0}
+        for s_, n in grid.items():
+            r = timing["per_scheme"].get(s_, {}).get("env_steps_per_s")
+            h = head.get(s_, 0)
+            if r:
+                mins["grid"] += n / r / 60
+                mins["headline"] += h / r / 60
+            lines.append(f"| {s_} | {f'{r:,.0f}' if r else 'not reached'} | {n / 1e6:,.1f}M | "
+                         f"{f'{n / r / 60:.1f}' if r else '-'} | {h / 1e6:,.1f}M | {f'{h / r / 60:.1f}' if r else '-'} |")
+        lines.append(f"| all reached | | | {mins['grid']:.1f} | | {mins['headline']:.1f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -94,20 +165,32 @@ def main(argv=None) -> None:
     ap.add_argument("--preset", default="full")
     ap.add_argument("--set", nargs="*", default=[], help="KinetixPreset knobs (name=value) after the issue's")
     ap.add_argument("--steps", type=int, default=64, help="env steps per timed run (a static scan length)")
-    ap.add_argument("--sizes", default="", help="envs per level, comma-separated (default: the sweep's calls)")
+    ap.add_argument("--sizes", default="", help="envs per level, comma-separated (default: the sweep's calls; "
+                    "0: no env-only programs)")
+    ap.add_argument("--sweep-s", type=float, default=0.0, help="then run the sweep on untrained policies, no new "
+                    "call after this many seconds (0: not)")
+    ap.add_argument("--sweep-delays", default="1", help="the delays of that run, comma-separated (default 1: at the "
+                    "headline, one call per scheme at e = 1)")
     ap.add_argument("--out", default="", help="markdown report (also printed)")
     a = ap.parse_args(argv)
     if a.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {a.steps}")
+    if a.sweep_s < 0:
+        raise ValueError(f"--sweep-s must be >= 0, got {a.sweep_s}")
     kp = get_preset(a.preset, ISSUE_SET + tuple(a.set))
     need = sorted({b for p in (kp, headline(kp)) for b, _ in call_shapes(p)})
-    sizes = [int(s) for s in a.sizes.split(",") if s] or need
-    if missing := sorted(set(need) - set(sizes)):
+    sizes = [] if a.sizes == "0" else [int(s) for s in a.sizes.split(",") if s] or need
+    if sizes and (missing := sorted(set(need) - set(sizes))):
         raise ValueError(f"--sizes {a.sizes!r} lacks the sweep's batches {missing} (envs per level)")
-    rates = measure(kp, sizes, a.steps)
+    rates = measure(kp, sizes, a.steps) if sizes else {}
+    ds = tuple(int(x) for x in a.sweep_delays.split(",") if x)
+    if not ds or any(d not in kp.delays for d in ds):
+        raise ValueError(f"--sweep-delays {a.sweep_delays!r}: each must be one of the sweep's delays {kp.delays}")
+    kr = dataclasses.replace(kp, delays=ds, grid="headline")
+    timing = sweep_rate(kr, a.sweep_s) if a.sweep_s else None  # after: on an idle device
     d = jax.devices()[0]
     text = report(kp, rates, a.steps, f"{d.device_kind} ({d.platform})", "python -m experiments.env_scaling "
-                  + " ".join(sys.argv[1:] if argv is None else argv))
+                  + " ".join(sys.argv[1:] if argv is None else argv), timing, a.sweep_s, ds, "headline")
     print(text)
     if a.out:
         from acnet_jax import atomic_file

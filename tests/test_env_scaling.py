@@ -11,6 +11,7 @@ def test_projection_sums_each_calls_steps_over_the_rate_at_its_batch():
     assert es.call_shapes(kp) == [(32, 2 * 32 * 64), (8, 2 * 8 * 64)]
     got = es.projection(kp, {32: 1024.0, 8: 256.0})
     assert got["headline"] == got["grid"] == {"calls": 2, "env_steps": 5120, "seconds": 8.0}
+    assert es.scheme_steps(kp) == {"naive": 4096, "bid": 1024}
     # one cell per call: twice the calls, the same steps, each at the smaller batch's rate
     one = es.projection(get_preset("tiny", ("schemes=naive,bid", "max_delay_batch=1", "eval_envs=16",
                                             "bid_eval_envs=4")), {16: 512.0, 4: 128.0})
