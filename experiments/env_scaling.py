@@ -34,20 +34,24 @@ from acnet_jax.kinetix_stages import KinetixPreset, padded, shard_leading
 ISSUE_SET = ("eval_envs=2048", "bid_eval_envs=512")
 
 
-def call_shapes(kp: KinetixPreset) -> list[tuple[int, int]]:
-    """(envs per level in one physics batch, env steps) of every call of kp's whole sweep that computes
+def _calls(kp: KinetixPreset) -> list[tuple[str, int, int]]:
+    """(scheme, envs per level in one physics batch, env steps) of every call of kp's whole sweep that computes
     something: n episodes x k delays, each ceil(max_steps / e) * e steps (kinetix_sweep.run_sweep's count)."""
     L = len(kp.levels)
-    return [(c.n * len(c.run), L * c.n * len(c.run) * math.ceil(kp.max_steps / c.e) * c.e)
+    return [(c.scheme, c.n * len(c.run), L * c.n * len(c.run) * math.ceil(kp.max_steps / c.e) * c.e)
             for c in kw.plan_calls(kp, kw.work_items(kp)) if c.run]
+
+
+def call_shapes(kp: KinetixPreset) -> list[tuple[int, int]]:
+    """(envs per level in one batch, env steps) of each of kp's sweep calls."""
+    return [(b, n) for _, b, n in _calls(kp)]
 
 
 def scheme_steps(kp: KinetixPreset) -> dict[str, int]:
     """Env steps of kp's whole sweep by the scheme whose calls compute them (sync's come with naive's)."""
     out: dict[str, int] = {}
-    for c in kw.plan_calls(kp, kw.work_items(kp)):
-        if c.run:
-            out[c.scheme] = out.get(c.scheme, 0) + len(kp.levels) * c.n * len(c.run) * math.ceil(kp.max_steps / c.e) * c.e
+    for s, _, n in _calls(kp):
+        out[s] = out.get(s, 0) + n
     return out
 
 
@@ -69,16 +73,21 @@ def projection(kp: KinetixPreset, rate: dict[int, float]) -> dict:
     return out
 
 
-def measure(kp: KinetixPreset, sizes: list[int], steps: int, log=print) -> dict[int, dict]:
-    """env_only_rate at each envs-per-level size over all of kp's levels; programs compile side by side."""
+def _levels(kp: KinetixPreset):
+    """(one env, kp's levels stacked, padded and sharded), as the pipeline's sweep gets them."""
     from envs.kinetix import KinetixEnv, stack_levels
 
     envs = [KinetixEnv(lv, action_noise=kp.action_noise, max_steps=kp.max_steps) for lv in kp.levels]
-    levels = shard_leading(stack_levels(envs), padded(len(envs)))
+    return envs[0], shard_leading(stack_levels(envs), padded(len(envs)))
+
+
+def measure(kp: KinetixPreset, sizes: list[int], steps: int, log=print) -> dict[int, dict]:
+    """env_only_rate at each envs-per-level size over all of kp's levels; programs compile side by side."""
+    env, levels = _levels(kp)
     key = jax.random.PRNGKey(kp.seed)
     t = time.perf_counter()
     with concurrent.futures.ThreadPoolExecutor(max(1, kp.compile_workers)) as pool:
-        progs = {n: pool.submit(kw.compile_env_only, envs[0], levels, n, steps, key) for n in sizes}
+        progs = {n: pool.submit(kw.compile_env_only, env, levels, n, steps, key) for n in sizes}
         out = {}
         for n in sizes:  # run one at a time, the rest still compiling beside it
             out[n] = kw.env_only_rate(progs[n].result())
@@ -109,13 +118,10 @@ def sweep_rate(kp: KinetixPreset, budget_s: float, log=print) -> dict:
     """kinetix_sweep.run_sweep itself on untrained policies (kp's levels, episodes and cells) until budget_s
     has passed: its timing (per-scheme env-steps/s with the policy in the loop, calls, compile). With
     kp.delays = (1,) and grid headline it is one call per scheme at e = 1 (sync's at d = 0)."""
-    from envs.kinetix import KinetixEnv, stack_levels
-
-    envs = [KinetixEnv(lv, action_noise=kp.action_noise, max_steps=kp.max_steps) for lv in kp.levels]
-    levels = shard_leading(stack_levels(envs), padded(len(envs)))
+    env, levels = _levels(kp)
     key = jax.random.PRNGKey(kp.seed)
-    run = untrained_run(kp, envs[0], key)
-    _, timing = kw.run_sweep(dataclasses.replace(kp, sweep_budget_s=budget_s), envs[0], levels, run, key, log=log)
+    _, timing = kw.run_sweep(dataclasses.replace(kp, sweep_budget_s=budget_s), env, levels,
+                             untrained_run(kp, env, key), key, log=log)
     return timing
 
 
@@ -154,7 +160,7 @@ def report(kp: KinetixPreset, rates: dict[int, dict], steps: int, device: str, c
                 mins["headline"] += h / r / 60
             lines.append(f"| {s_} | {f'{r:,.0f}' if r else 'not reached'} | {n / 1e6:,.1f}M | "
                          f"{f'{n / r / 60:.1f}' if r else '-'} | {h / 1e6:,.1f}M | {f'{h / r / 60:.1f}' if r else '-'} |")
-        lines.append(f"| all reached | | | {mins['grid']:.1f} | | {mins['headline']:.1f} |")
+        lines.append(f"| sum over the schemes reached | | | {mins['grid']:.1f} | | {mins['headline']:.1f} |")
     return "\n".join(lines) + "\n"
 
 
