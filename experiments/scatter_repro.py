@@ -1,8 +1,9 @@
 """A self-contained test (jax and numpy only) of a vmapped `x.at[i].add(u)` under an XLA flag set, for a
 report upstream. Session 63 found that with XLA_FLAGS=--xla_gpu_deterministic_ops=true on an H100 (jax 0.11.2)
-this scatter-add is wrong in 63 of 64 envs when each env's x is a vector of scalars (one angular velocity per
-body, as in jax2d's motors), and right when each env's x holds 2-d rows (velocities) or runs unbatched
-(experiments/results/kinetix_determinism_gpu/det_stages_s63/). This tells which indices and shapes break it:
+this scatter-add is wrong in most envs when each env's x is a vector of scalars and some indices (with nonzero
+updates) are past the end, and right when each env's x holds 2-d rows (velocities) or runs unbatched. With the
+updates past the end 0, as jax2d masks them, it is wrong in 1 of 64 (session 64;
+experiments/results/kinetix_determinism_gpu/det_stages_s63/). This tells which indices and shapes break it:
 every cell is the largest |error| against a numpy loop, with the envs past 1e-4 out of all.
 
     XLA_FLAGS=--xla_gpu_deterministic_ops=true python -m experiments.scatter_repro [--out X.md]
@@ -79,7 +80,9 @@ def cell(kind: str, form: str, seed: int = 0, op=lambda x, i, u: x.at[i].add(u))
 def collided_envs(idx: np.ndarray, bodies: int = BODIES) -> list[int]:
     """The envs that a flattened (env * bodies + index) scatter without per-env bounds would corrupt: env b,
     where an index of env b - 1 past the end (bodies + j) lands on a body j that env b itself updates.
-    Session 63's model of the deterministic mode's failure, made after the GPU run (see its README)."""
+    Session 63's model of the deterministic mode's failure, made after the GPU run (see its README). It
+    ignores the updates' values: where the updates past the end are 0 it overcounts (jax2d's row: 63 here, 1
+    on the GPU in session 64)."""
     out = []
     for b in range(1, idx.shape[0]):
         mine = {i + bodies if i < 0 else i for i in idx[b].tolist()}

@@ -27,4 +27,5 @@ def test_collision_model_marks_the_env_after_an_index_past_the_end():
     assert sr.collided_envs(idx, bodies=3) == [1]
     assert sr.collided_envs(np.array([[5, 0], [2, 2]]), bodies=3) == [1]  # 5 = 3 + 2 lands on env 1's body 2
     assert "| repeated, in range | 0/64 |" in sr.predicted()
-    assert f"| {sr.ZERO_PAST_END} | 63/64 |" in sr.predicted()  # jax2d's row: all but env 0
+    # jax2d's row: all but env 0 by the model, which ignores that its updates past the end are 0 (GPU: 1/64)
+    assert f"| {sr.ZERO_PAST_END} | 63/64 |" in sr.predicted()
