@@ -110,7 +110,8 @@ def untrained_run(kp: KinetixPreset, env, key) -> pipeline.Run:
     acn = {"pool": head["pool"], "acnet": jax.vmap(lambda k, pool: acnet_lib.init(k, cfg, p.acnet, pool))(
         keys, head["pool"])}
     ones = lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (lp, *np.shape(x)))  # noqa: E731
-    stats = data.NormStats(ones(-np.ones(env.obs_dim)), ones(np.ones(env.obs_dim)), ones(ks.ACT_LO), ones(ks.ACT_HI))
+    stats = data.NormStats(ones(-np.ones(env.obs_dim)), ones(np.ones(env.obs_dim)), ones(ks.ACT_LO),
+                           ones(ks.ACT_HI))
     return pipeline.Run(p, cfg, shard_leading(stats, lp), base, base, frozen, acn, base)
 
 
