@@ -174,6 +174,10 @@ class Call(NamedTuple):
     def program(self) -> tuple[int, int, int]:
         return self.e, self.n, len(self.run)
 
+    def env_steps(self, levels: int, max_steps: int) -> int:
+        """Env steps this call computes over `levels` (padded) levels: every step of ceil(max_steps / e) cycles."""
+        return levels * self.n * len(self.run) * (-(-max_steps // self.e)) * self.e
+
 
 def _program_groups(kp: KinetixPreset) -> tuple[dict, dict]:
     """episodes -> schemes run at that count, and -> the branches compiled into their programs."""
@@ -303,7 +307,7 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
                 el = time.perf_counter() - t
                 for i, d in enumerate(c.run):
                     traces[(*tid, e, d, n)] = _take(out, i) if k > 1 else out
-                steps = lp * n * k * (-(-kp.max_steps // e)) * e
+                steps = c.env_steps(lp, kp.max_steps)
                 timing["run_s"] += el
                 timing["env_steps"] += steps
                 timing["calls"] += 1

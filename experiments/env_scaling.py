@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import dataclasses
-import math
 import time
 
 import jax
@@ -36,9 +35,9 @@ ISSUE_SET = ("eval_envs=2048", "bid_eval_envs=512")
 
 def _calls(kp: KinetixPreset) -> list[tuple[str, int, int]]:
     """(scheme, envs per level in one physics batch, env steps) of every call of kp's whole sweep that computes
-    something: n episodes x k delays, each ceil(max_steps / e) * e steps (kinetix_sweep.run_sweep's count)."""
-    L = len(kp.levels)
-    return [(c.scheme, c.n * len(c.run), L * c.n * len(c.run) * math.ceil(kp.max_steps / c.e) * c.e)
+    something: n episodes x k delays, counted as kinetix_sweep.run_sweep counts them (padded levels)."""
+    lp = padded(len(kp.levels))
+    return [(c.scheme, c.n * len(c.run), c.env_steps(lp, kp.max_steps))
             for c in kw.plan_calls(kp, kw.work_items(kp)) if c.run]
 
 
@@ -127,7 +126,7 @@ def sweep_rate(kp: KinetixPreset, budget_s: float, log=print) -> dict:
 
 
 def report(kp: KinetixPreset, rates: dict[int, dict], steps: int, device: str, command: str,
-           timing: dict | None = None, budget_s: float = 0.0, sweep_delays=(), rate_grid: str = "") -> str:
+           timing: dict | None = None, budget_s: float = 0.0, sweep_delays=()) -> str:
     lines = [f"# Kinetix's sweep speed against batch size ({len(kp.levels)} levels)", "",
              f"Device: {device}. Command: `{command}`. Code: {pipeline.provenance_text()}.", "",
              f"The sweep: eval_envs={kp.eval_envs}, bid_eval_envs={kp.bid_eval_envs}, max_delay_batch="
@@ -145,7 +144,7 @@ def report(kp: KinetixPreset, rates: dict[int, dict], steps: int, device: str, c
                   f"{v['seconds'] / 60:.1f} |" for k, v in proj.items()]
     if timing:
         lines += ["", f"The sweep itself (`kinetix_sweep.run_sweep`, untrained policies: the speed does not depend "
-                  f"on the weights) on delays {','.join(map(str, sweep_delays))} ({rate_grid}), no new call after "
+                  f"on the weights) on delays {','.join(map(str, sweep_delays))} (headline), no new call after "
                   f"{budget_s:.0f} s: {timing['calls']} calls in {timing['run_s']:.0f} s of running, "
                   f"{timing['compile_s']:.0f} s of compile (side by side), {timing['env_steps'] / 1e6:,.1f}M env "
                   "steps. Each scheme's share of the sweep above (the full grid and its headline), at the rate its "
@@ -197,7 +196,7 @@ def main(argv=None) -> None:
     timing = sweep_rate(kr, a.sweep_s) if a.sweep_s else None  # after: on an idle device
     d = jax.devices()[0]
     text = report(kp, rates, a.steps, f"{d.device_kind} ({d.platform})", "python -m experiments.env_scaling "
-                  + " ".join(sys.argv[1:] if argv is None else argv), timing, a.sweep_s, ds, "headline")
+                  + " ".join(sys.argv[1:] if argv is None else argv), timing, a.sweep_s, ds)
     print(text)
     if a.out:
         from acnet_jax import atomic_file
