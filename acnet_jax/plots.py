@@ -1,5 +1,5 @@
-"""Paper-style figures: success vs delay (and vs execution horizon over the full grid), and jerk traces with
-delayed intervals and chunk switches."""
+"""Paper-style figures: success vs delay (and vs execution horizon over the full grid), jerk traces with
+delayed intervals and chunk switches, episode filmstrips and env-steps/s against batch size."""
 from __future__ import annotations
 
 import matplotlib
@@ -87,6 +87,27 @@ def jerk_traces(traces: dict, e: int, d: int, path, title: str, steps: int = 50)
     ax.set_ylabel("jerk $J_t$")
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def throughput(env_only: dict[int, float], schemes: dict[str, tuple[int, float]], path, title: str) -> None:
+    """Env-steps/s against envs stepped at once (log x): env_only {envs: rate} as a line, and each scheme of the
+    sweep with its policy in the loop, {scheme: (envs, rate)}, as one point."""
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    if env_only:
+        n = sorted(env_only)
+        ax.plot(n, [env_only[k] for k in n], color="0.3", marker="s", ms=4, label="env only (random commands)")
+    for scheme, (n, r) in schemes.items():
+        ax.plot([n], [r], color=STYLE.get(scheme, ("gray", "-"))[0], marker="o", ls="none",
+                label=f"{LABEL.get(scheme, scheme)} (policy in the loop)")
+    ax.set_xscale("log", base=2)
+    ax.set_ylim(0, 1.1 * max([*env_only.values(), *(r for _, r in schemes.values())], default=1.0))
+    ax.set_xlabel("envs stepped at once (all levels)")
+    ax.set_ylabel("env-steps/s")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
     fig.tight_layout()
     _save(fig, path)
 

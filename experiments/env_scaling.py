@@ -9,7 +9,7 @@ the loop ran at .85 of env-only on h17_unicycle at 2048 envs, session 63). Compi
 `--sweep-s S` then runs the sweep itself (kinetix_sweep.run_sweep) on untrained policies for S seconds: the
 rate of each scheme it reaches, with the policy in the loop, at the sweep's own batches.
 
-    python -m experiments.env_scaling --out FILE.md [--steps 64] [--sweep-s 240] [--set eval_envs=2048 ...]
+    python -m experiments.env_scaling --out FILE.md [--plot FILE.png] [--steps 64] [--sweep-s 240] [--set ...]
 """
 from __future__ import annotations
 
@@ -51,6 +51,14 @@ def scheme_steps(kp: KinetixPreset) -> dict[str, int]:
     out: dict[str, int] = {}
     for s, _, n in _calls(kp):
         out[s] = out.get(s, 0) + n
+    return out
+
+
+def scheme_envs(kp: KinetixPreset) -> dict[str, int]:
+    """Envs stepped at once (all padded levels) in each scheme's largest call: where its rate sits on a plot."""
+    lp, out = padded(len(kp.levels)), {}
+    for s, b, _ in _calls(kp):
+        out[s] = max(out.get(s, 0), b * lp)
     return out
 
 
@@ -178,11 +186,14 @@ def main(argv=None) -> None:
     ap.add_argument("--sweep-delays", default="1", help="the delays of that run, comma-separated (default 1: at the "
                     "headline, one call per scheme at e = 1)")
     ap.add_argument("--out", default="", help="markdown report (also printed)")
+    ap.add_argument("--plot", default="", help="PNG of env-steps/s against envs stepped at once")
     a = ap.parse_args(argv)
     if a.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {a.steps}")
     if a.sweep_s < 0:
         raise ValueError(f"--sweep-s must be >= 0, got {a.sweep_s}")
+    if a.plot and a.sizes == "0" and not a.sweep_s:
+        raise ValueError(f"--plot {a.plot!r} has nothing to draw: --sizes 0 and no --sweep-s")
     kp = get_preset(a.preset, ISSUE_SET + tuple(a.set))
     need = sorted({b for p in (kp, headline(kp)) for b, _ in call_shapes(p)})
     sizes = [] if a.sizes == "0" else [int(s) for s in a.sizes.split(",") if s] or need
@@ -198,6 +209,12 @@ def main(argv=None) -> None:
     text = report(kp, rates, a.steps, f"{d.device_kind} ({d.platform})", "python -m experiments.env_scaling "
                   + " ".join(sys.argv[1:] if argv is None else argv), timing, a.sweep_s, ds)
     print(text)
+    if a.plot:
+        from acnet_jax import plots
+        at = scheme_envs(kr)
+        plots.throughput({r["envs"]: r["env_steps_per_s"] for r in rates.values()},
+                         {s_: (at[s_], t["env_steps_per_s"]) for s_, t in (timing or {}).get("per_scheme", {}).items()},
+                         a.plot, f"Kinetix, {len(kp.levels)} levels, {d.device_kind}")
     if a.out:
         from acnet_jax import atomic_file
         atomic_file.write_text(a.out, text)

@@ -12,6 +12,7 @@ def test_projection_sums_each_calls_steps_over_the_rate_at_its_batch():
     got = es.projection(kp, {32: 1024.0, 8: 256.0})
     assert got["headline"] == got["grid"] == {"calls": 2, "env_steps": 5120, "seconds": 8.0}
     assert es.scheme_steps(kp) == {"naive": 4096, "bid": 1024}
+    assert es.scheme_envs(kp) == {"naive": 2 * 32, "bid": 2 * 8}  # the plot's x: envs of both levels at once
     # one cell per call: twice the calls, the same steps, each at the smaller batch's rate
     one = es.projection(get_preset("tiny", ("schemes=naive,bid", "max_delay_batch=1", "eval_envs=16",
                                             "bid_eval_envs=4")), {16: 512.0, 4: 128.0})
@@ -28,3 +29,5 @@ def test_the_full_grid_counts_every_e_and_main_refuses_sizes_short_of_the_sweeps
     assert es.projection(kp, {16: 1.0})["headline"]["calls"] == 2
     with pytest.raises(ValueError, match=r"lacks the sweep's batches \[1536, 2048, 4096, 6144, 8192\]"):
         es.main(["--sizes", "512,1024"])
+    with pytest.raises(ValueError, match=r"--plot 'p.png' has nothing to draw"):
+        es.main(["--sizes", "0", "--plot", "p.png"])

@@ -51,3 +51,12 @@ def test_a_failed_plot_leaves_the_last_png_whole(tmp_path, monkeypatch):
         plots.success_vs_delay(_headline(("naive",)), path, "t")
     assert path.read_bytes() == before  # savefig(path) in place would have left 100 bytes of PNG
     assert [p.name for p in tmp_path.iterdir()] == ["s.png"]  # no temp file left behind
+
+
+def test_throughput_draws_the_env_only_line_and_the_scheme_points(tmp_path):
+    path = tmp_path / "t.png"
+    plots.throughput({512: 2e5, 4096: 3e5}, {"naive": (2048, 2.5e5), "bid": (512, 5e4)}, path, "t")
+    img = mpimg.imread(path)
+    assert img.shape[2] in (3, 4) and img[..., :3].std() > 0.05
+    plots.throughput({}, {"rtc": (1024, 1e5)}, tmp_path / "only_schemes.png", "t")  # a --sizes 0 run
+    assert (tmp_path / "only_schemes.png").stat().st_size > 0
