@@ -39,6 +39,9 @@ def run_config(p: Preset, cfg: ModelConfig) -> dict:
     return {"preset": {k: pd[k] for k in TRAINING_FIELDS}, "model": to_dict(cfg)}
 
 
+RESULTS_DIR = "experiments/results"  # committed outputs; rewriting them does not make the code dirty
+
+
 def provenance() -> dict:
     """Commit, device and versions, written beside every result."""
     if os.environ.get("ACNET_COMMIT"):  # a copy whose .git is not this tree's (the GPU machine): the launcher knows
@@ -47,7 +50,10 @@ def provenance() -> dict:
         try:
             commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                                     check=False).stdout.strip() or "unknown"
-            dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+            # "+dirty" means the code differs from the commit: a run rewriting the committed results it is
+            # about to replace (make demo in a clean clone) is not a change to the code
+            dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ":/",
+                                         f":(exclude,top){RESULTS_DIR}"],
                                         capture_output=True, text=True, check=False).stdout.strip())
         except OSError:
             commit, dirty = "unknown", False
