@@ -4,8 +4,9 @@ The issue asks for 2048 episodes per level per cell and the whole pipeline in 25
 calls step levels x envs x up to max_delay_batch delays at once (kinetix_sweep), and the physics runs faster
 per env at bigger batches. This compiles the env-only program (random commands, no policy) at each batch
 the sweep's calls use, times it on the default device, and sums each call's env steps over the rate at its
-batch: the sweep's run time if the policy cost nothing (a lower bound up to the rates' noise; the policy in
-the loop ran at .85 of env-only on h17_unicycle at 2048 envs, session 63). Compile time is not in it.
+batch: the sweep's run time if the policy cost nothing (a lower bound up to the rates' noise; with the policy
+in the loop the 12-level sweep's calls ran at .12-.53 of env-only at e = 1 and .34-.79 at e = 4, session 65).
+Compile time is not in it.
 `--sweep-s S` then runs the sweep itself (kinetix_sweep.run_sweep) on untrained policies for S seconds: the
 rate of each scheme it reaches, with the policy in the loop, at the sweep's own batches.
 
@@ -212,8 +213,9 @@ def main(argv=None) -> None:
     if a.plot:
         from acnet_jax import plots
         at = scheme_envs(kr)
+        reached = (timing or {}).get("per_scheme", {})
         plots.throughput({r["envs"]: r["env_steps_per_s"] for r in rates.values()},
-                         {s_: (at[s_], t["env_steps_per_s"]) for s_, t in (timing or {}).get("per_scheme", {}).items()},
+                         {s_: (at[s_], t["env_steps_per_s"]) for s_, t in reached.items()},
                          a.plot, f"Kinetix, {len(kp.levels)} levels, {d.device_kind}")
     if a.out:
         from acnet_jax import atomic_file
