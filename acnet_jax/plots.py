@@ -28,13 +28,7 @@ def success_vs_delay(rows: list[dict], path, title: str, style: dict | None = No
         se = np.array([r["success_se"] for r in rs])
         c, ls = (style or STYLE).get(scheme, ("gray", "-"))
         ax.errorbar(d, s, yerr=se, color=c, ls=ls, marker="o", ms=4, capsize=2, label=LABEL.get(scheme, scheme))
-    ax.set_xlabel("inference delay d (control steps)")
-    ax.set_ylabel("success rate")
-    ax.set_title(title, fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    _save(fig, path)
+    _finish(fig, ax, "inference delay d (control steps)", "success rate", title, 8, path)
 
 
 def success_vs_horizon(rows: list[dict], path, title: str, style: dict | None = None) -> bool:
@@ -103,13 +97,7 @@ def throughput(env_only: dict[int, float], schemes: dict[str, tuple[int, float]]
                 label=f"{LABEL.get(scheme, scheme)} (policy in the loop)")
     ax.set_xscale("log", base=2)
     ax.set_ylim(0, 1.1 * max([*env_only.values(), *(r for _, r in schemes.values())], default=1.0))
-    ax.set_xlabel("envs stepped at once (all levels)")
-    ax.set_ylabel("env-steps/s")
-    ax.set_title(title, fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    _save(fig, path)
+    _finish(fig, ax, "envs stepped at once (all levels)", "env-steps/s", title, 7, path)
 
 
 def filmstrip(frames: list, titles: list[str], path, title: str, cols: int = 4) -> None:
@@ -122,6 +110,17 @@ def filmstrip(frames: list, titles: list[str], path, title: str, cols: int = 4) 
         ax.imshow(img, interpolation="nearest")
         ax.set_title(t, fontsize=8)
     fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def _finish(fig, ax, xlabel: str, ylabel: str, title: str, legend_size: int, path) -> None:
+    """One panel's labels, title, grid and legend, then the save."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=legend_size)
     fig.tight_layout()
     _save(fig, path)
 
