@@ -9,14 +9,19 @@ in the loop the 12-level sweep's calls ran at .12-.53 of env-only at e = 1 and .
 Compile time is not in it.
 `--sweep-s S` then runs the sweep itself (kinetix_sweep.run_sweep) on untrained policies for S seconds: the
 rate of each scheme it reaches, with the policy in the loop, at the sweep's own batches.
+`--bounds` reads such reports (one at delay 1, e = 1, one at delay 4, e = 4) and prints the sweep's minutes,
+lower and upper (`bounds`), with no device work.
 
     python -m experiments.env_scaling --out FILE.md [--plot FILE.png] [--steps 64] [--sweep-s 240] [--set ...]
+    python -m experiments.env_scaling --bounds REPORT.md ... [--set ...]   # minutes from --sweep-s reports
 """
 from __future__ import annotations
 
 import argparse
 import concurrent.futures
 import dataclasses
+import pathlib
+import re
 import time
 
 import jax
@@ -78,6 +83,53 @@ def projection(kp: KinetixPreset, rate: dict[int, float]) -> dict:
             raise ValueError(f"no rate measured at {missing} envs per level (have {sorted(rate)})")
         out[name] = {"calls": len(shapes), "env_steps": sum(s for _, s in shapes),
                      "seconds": sum(s / rate[b] for b, s in shapes)}
+    return out
+
+
+# The e = 4 rate a scheme's calls at e >= 2 are bounded by: the one of its cost class (plain, guided, BID).
+COST_LIKE = {"naive": "naive", "sync": "naive", "training_rtc": "naive", "acnet": "naive", "naive_base24": "naive",
+             "rtc": "rtc", "acnet_rtc": "rtc", "bid": "bid"}
+
+
+def report_rates(text: str) -> tuple[int, dict[str, int], dict[str, float]]:
+    """(the sweep's one delay, its episode counts, scheme -> env-steps/s) from one `--sweep-s` report of main."""
+    d = re.search(r"^The sweep itself .* on delays ([0-9,]+) \(headline\)", text, re.M)
+    sizes = re.search(r"^The sweep: eval_envs=(\d+), bid_eval_envs=(\d+),", text, re.M)
+    if not d or not sizes:
+        raise ValueError("not a report of `env_scaling --sweep-s` (no sweep or no sweep-sizes line)")
+    if "," in d.group(1):
+        raise ValueError(f"report swept delays {d.group(1)}: bounds need one delay per report")
+    rates = {s: float(r.replace(",", "")) for s, r in re.findall(r"^\| (\w+) \| ([0-9,]+) \|", text, re.M)
+             if s in COST_LIKE}
+    return int(d.group(1)), {"eval_envs": int(sizes.group(1)), "bid_eval_envs": int(sizes.group(2))}, rates
+
+
+def bounds(kp: KinetixPreset, texts: list[str]) -> dict[str, tuple[float, float]]:
+    """(lower, upper) seconds of kp's sweep, full grid and headline, no compile, from the schemes' measured
+    rates with the policy in the loop (reports of main at delay 1, e = 1, and at delay 4, e = 4). Upper: every
+    call at its scheme's e = 1 rate. Lower: the calls with e >= 2 at the e = 4 rate of their cost class: a lower
+    bound if the rate only grows with e (fewer chunks to infer per step)."""
+    by_e: dict[int, dict[str, float]] = {1: {}, 4: {}}
+    for t in texts:
+        d, sizes, r = report_rates(t)
+        if d not in by_e:
+            raise ValueError(f"a report at delay {d}: bounds use delays 1 (e = 1) and 4 (e = 4)")
+        if sizes != {"eval_envs": kp.eval_envs, "bid_eval_envs": kp.bid_eval_envs}:
+            raise ValueError(f"a report swept {sizes}, not this preset's eval_envs={kp.eval_envs}, "
+                             f"bid_eval_envs={kp.bid_eval_envs}")
+        by_e[d].update(r)
+    lp, out = padded(len(kp.levels)), {}
+    for name, p in (("grid", kp), ("headline", headline(kp))):
+        calls = [c for c in kw.plan_calls(p, kw.work_items(p)) if c.run]
+        need = {(1, c.scheme) for c in calls} | {(4, COST_LIKE[c.scheme]) for c in calls if c.e > 1}
+        if missing := sorted(f"{s} at e = {e}" for e, s in need if s not in by_e[e]):
+            raise ValueError(f"no rate measured for {', '.join(missing)}")
+        lo = hi = 0.0
+        for c in calls:
+            n = c.env_steps(lp, p.max_steps)
+            hi += n / by_e[1][c.scheme]
+            lo += n / (by_e[1][c.scheme] if c.e == 1 else by_e[4][COST_LIKE[c.scheme]])
+        out[name] = (lo, hi)
     return out
 
 
@@ -188,7 +240,14 @@ def main(argv=None) -> None:
                     "headline, one call per scheme at e = 1)")
     ap.add_argument("--out", default="", help="markdown report (also printed)")
     ap.add_argument("--plot", default="", help="PNG of env-steps/s against envs stepped at once")
+    ap.add_argument("--bounds", nargs="+", default=[], metavar="REPORT.md", help="no device work: the sweep's "
+                    "minutes, lower and upper, from these `--sweep-s` reports (delays 1 and 4) of this preset")
     a = ap.parse_args(argv)
+    if a.bounds:
+        kp = get_preset(a.preset, ISSUE_SET + tuple(a.set))
+        for name, (lo, hi) in bounds(kp, [pathlib.Path(f).read_text() for f in a.bounds]).items():
+            print(f"{name}: {lo / 60:.1f} - {hi / 60:.1f} min")
+        return
     if a.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {a.steps}")
     if a.sweep_s < 0:

@@ -31,3 +31,40 @@ def test_the_full_grid_counts_every_e_and_main_refuses_sizes_short_of_the_sweeps
         es.main(["--sizes", "512,1024"])
     with pytest.raises(ValueError, match=r"--plot 'p.png' has nothing to draw"):
         es.main(["--sizes", "0", "--plot", "p.png"])
+
+
+def _report(delay: int, rates: dict[str, int], eval_envs=16, bid_eval_envs=4) -> str:
+    """The lines of a `--sweep-s` report that bounds reads (as report() writes them)."""
+    rows = "\n".join(f"| {s} | {r:,} | 1.0M | 1.0 | 1.0M | 1.0 |" for s, r in rates.items())
+    return (f"The sweep: eval_envs={eval_envs}, bid_eval_envs={bid_eval_envs}, max_delay_batch=1, grid=full.\n\n"
+            f"The sweep itself (`kinetix_sweep.run_sweep`, ...) on delays {delay} (headline), no new call after 9 s:\n"
+            f"\n| scheme | env-steps/s | grid env steps |\n|---|---|---|\n{rows}\n"
+            "| sum over the schemes reached | | | 2.0 |\n")
+
+
+def test_bounds_price_e1_calls_at_e1_rates_and_the_rest_between_e4_and_e1(tmp_path, capsys):
+    # 2 levels x 64 steps, one cell per call: d = 0 at e = 1..8, d = 1 at e = 1..7; each 2 x 16 x ceil(64/e)e
+    kp = get_preset("tiny", ("schemes=training_rtc", "grid=full", "max_delay_batch=1", "eval_envs=16",
+                             "bid_eval_envs=4"))
+    steps = {e: 2 * 16 * -(-64 // e) * e for e in range(1, 9)}
+    e1 = sum(steps[e] for e in (1, 1))  # the headline: d = 0 and d = 1 both at e = 1
+    rest = sum(steps[e] for e in range(2, 9)) + sum(steps[e] for e in range(2, 8))
+    texts = [_report(1, {"training_rtc": 100}), _report(4, {"naive": 400, "rtc": 7})]
+    got = es.bounds(kp, texts)
+    assert got["headline"] == (pytest.approx(e1 / 100), pytest.approx(e1 / 100))
+    assert got["grid"] == (pytest.approx(e1 / 100 + rest / 400), pytest.approx((e1 + rest) / 100))
+    # the CLI prints minutes from the report files and needs no device work
+    for i, t in enumerate(texts):
+        (tmp_path / f"r{i}.md").write_text(t)
+    es.main(["--preset", "tiny", "--set", "schemes=training_rtc", "grid=full", "max_delay_batch=1", "eval_envs=16",
+             "bid_eval_envs=4", "--bounds", str(tmp_path / "r0.md"), str(tmp_path / "r1.md")])
+    lo, hi = got["grid"]
+    assert capsys.readouterr().out.splitlines()[0] == f"grid: {lo / 60:.1f} - {hi / 60:.1f} min"
+    with pytest.raises(ValueError, match="no rate measured for naive at e = 4"):
+        es.bounds(kp, texts[:1])
+    with pytest.raises(ValueError, match=r"swept \{'eval_envs': 2048, 'bid_eval_envs': 4\}, not this preset's"):
+        es.bounds(kp, [_report(1, {"training_rtc": 100}, eval_envs=2048)] + texts[1:])
+    with pytest.raises(ValueError, match="a report at delay 2"):
+        es.bounds(kp, [_report(2, {"naive": 1})])
+    with pytest.raises(ValueError, match="not a report of `env_scaling --sweep-s`"):
+        es.bounds(kp, ["# something else\n"])
