@@ -244,6 +244,8 @@ def main(argv=None) -> None:
                     "minutes, lower and upper, from these `--sweep-s` reports (delays 1 and 4) of this preset")
     a = ap.parse_args(argv)
     if a.bounds:
+        if extra := [f for f, v in (("--sweep-s", a.sweep_s), ("--out", a.out), ("--plot", a.plot)) if v]:
+            raise ValueError(f"--bounds reads reports only: drop {', '.join(extra)}")
         kp = get_preset(a.preset, ISSUE_SET + tuple(a.set))
         for name, (lo, hi) in bounds(kp, [pathlib.Path(f).read_text() for f in a.bounds]).items():
             print(f"{name}: {lo / 60:.1f} - {hi / 60:.1f} min")

@@ -33,13 +33,13 @@ def test_the_full_grid_counts_every_e_and_main_refuses_sizes_short_of_the_sweeps
         es.main(["--sizes", "0", "--plot", "p.png"])
 
 
-def _report(delay: int, rates: dict[str, int], eval_envs=16, bid_eval_envs=4) -> str:
-    """The lines of a `--sweep-s` report that bounds reads (as report() writes them)."""
-    rows = "\n".join(f"| {s} | {r:,} | 1.0M | 1.0 | 1.0M | 1.0 |" for s, r in rates.items())
-    return (f"The sweep: eval_envs={eval_envs}, bid_eval_envs={bid_eval_envs}, max_delay_batch=1, grid=full.\n\n"
-            f"The sweep itself (`kinetix_sweep.run_sweep`, ...) on delays {delay} (headline), no new call after 9 s:\n"
-            f"\n| scheme | env-steps/s | grid env steps |\n|---|---|---|\n{rows}\n"
-            "| sum over the schemes reached | | | 2.0 |\n")
+def _report(delay: int, rates: dict[str, int], **knobs) -> str:
+    """A `--sweep-s` report as main writes it (es.report), of the tiny preset sweeping these schemes."""
+    kp = get_preset("tiny", (f"schemes={','.join(rates)}", "eval_envs=16", "bid_eval_envs=4",
+                             *(f"{k}={v}" for k, v in knobs.items())))
+    timing = {"calls": len(rates), "run_s": 1.0, "compile_s": 1.0, "env_steps": 1,
+              "per_scheme": {s: {"env_steps_per_s": float(r)} for s, r in rates.items()}}
+    return es.report(kp, {}, 64, "cpu", "python -m experiments.env_scaling", timing, 9.0, (delay,))
 
 
 def test_bounds_price_e1_calls_at_e1_rates_and_the_rest_between_e4_and_e1(tmp_path, capsys):
@@ -64,6 +64,8 @@ def test_bounds_price_e1_calls_at_e1_rates_and_the_rest_between_e4_and_e1(tmp_pa
         es.bounds(kp, texts[:1])
     with pytest.raises(ValueError, match=r"swept \{'eval_envs': 2048, 'bid_eval_envs': 4\}, not this preset's"):
         es.bounds(kp, [_report(1, {"training_rtc": 100}, eval_envs=2048)] + texts[1:])
+    with pytest.raises(ValueError, match="--bounds reads reports only: drop --sweep-s, --out"):
+        es.main(["--bounds", str(tmp_path / "r0.md"), "--sweep-s", "5", "--out", "x.md"])
     with pytest.raises(ValueError, match="a report at delay 2"):
         es.bounds(kp, [_report(2, {"naive": 1})])
     with pytest.raises(ValueError, match="not a report of `env_scaling --sweep-s`"):
