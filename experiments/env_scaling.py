@@ -220,7 +220,8 @@ def report(kp: KinetixPreset, rates: dict[int, dict], steps: int, device: str, c
                 mins["grid"] += n / r / 60
                 mins["headline"] += h / r / 60
             lines.append(f"| {s_} | {f'{r:,.0f}' if r else 'not reached'} | {n / 1e6:,.1f}M | "
-                         f"{f'{n / r / 60:.1f}' if r else '-'} | {h / 1e6:,.1f}M | {f'{h / r / 60:.1f}' if r else '-'} |")
+                         f"{f'{n / r / 60:.1f}' if r else '-'} | {h / 1e6:,.1f}M | "
+                         f"{f'{h / r / 60:.1f}' if r else '-'} |")
         lines.append(f"| sum over the schemes reached | | | {mins['grid']:.1f} | | {mins['headline']:.1f} |")
     return "\n".join(lines) + "\n"
 
