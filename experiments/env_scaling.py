@@ -39,23 +39,23 @@ from acnet_jax.kinetix_stages import KinetixPreset, padded, shard_leading
 ISSUE_SET = ("eval_envs=2048", "bid_eval_envs=512")
 
 
-def _calls(kp: KinetixPreset) -> list[tuple[str, int, int]]:
-    """(scheme, envs per level in one physics batch, env steps) of every call of kp's whole sweep that computes
-    something: n episodes x k delays, counted as kinetix_sweep.run_sweep counts them (padded levels)."""
+def _calls(kp: KinetixPreset) -> list[tuple[str, int, int, int]]:
+    """(scheme, e, envs per level in one physics batch, env steps) of every call of kp's whole sweep that
+    computes something: n episodes x k delays, counted as kinetix_sweep.run_sweep counts them (padded levels)."""
     lp = padded(len(kp.levels))
-    return [(c.scheme, c.n * len(c.run), c.env_steps(lp, kp.max_steps))
+    return [(c.scheme, c.e, c.n * len(c.run), c.env_steps(lp, kp.max_steps))
             for c in kw.plan_calls(kp, kw.work_items(kp)) if c.run]
 
 
 def call_shapes(kp: KinetixPreset) -> list[tuple[int, int]]:
     """(envs per level in one batch, env steps) of each of kp's sweep calls."""
-    return [(b, n) for _, b, n in _calls(kp)]
+    return [(b, n) for _, _, b, n in _calls(kp)]
 
 
 def scheme_steps(kp: KinetixPreset) -> dict[str, int]:
     """Env steps of kp's whole sweep by the scheme whose calls compute them (sync's come with naive's)."""
     out: dict[str, int] = {}
-    for s, _, n in _calls(kp):
+    for s, _, _, n in _calls(kp):
         out[s] = out.get(s, 0) + n
     return out
 
@@ -63,7 +63,7 @@ def scheme_steps(kp: KinetixPreset) -> dict[str, int]:
 def scheme_envs(kp: KinetixPreset) -> dict[str, int]:
     """Envs stepped at once (all padded levels) in each scheme's largest call: where its rate sits on a plot."""
     lp, out = padded(len(kp.levels)), {}
-    for s, b, _ in _calls(kp):
+    for s, _, b, _ in _calls(kp):
         out[s] = max(out.get(s, 0), b * lp)
     return out
 
@@ -118,17 +118,16 @@ def bounds(kp: KinetixPreset, texts: list[str]) -> dict[str, tuple[float, float]
             raise ValueError(f"a report swept {sizes}, not this preset's eval_envs={kp.eval_envs}, "
                              f"bid_eval_envs={kp.bid_eval_envs}")
         by_e[d].update(r)
-    lp, out = padded(len(kp.levels)), {}
+    out = {}
     for name, p in (("grid", kp), ("headline", headline(kp))):
-        calls = [c for c in kw.plan_calls(p, kw.work_items(p)) if c.run]
-        need = {(1, c.scheme) for c in calls} | {(4, COST_LIKE[c.scheme]) for c in calls if c.e > 1}
+        calls = _calls(p)
+        need = {(1, s) for s, _, _, _ in calls} | {(4, COST_LIKE[s]) for s, e, _, _ in calls if e > 1}
         if missing := sorted(f"{s} at e = {e}" for e, s in need if s not in by_e[e]):
             raise ValueError(f"no rate measured for {', '.join(missing)}")
         lo = hi = 0.0
-        for c in calls:
-            n = c.env_steps(lp, p.max_steps)
-            hi += n / by_e[1][c.scheme]
-            lo += n / (by_e[1][c.scheme] if c.e == 1 else by_e[4][COST_LIKE[c.scheme]])
+        for s, e, _, n in calls:
+            hi += n / by_e[1][s]
+            lo += n / (by_e[1][s] if e == 1 else by_e[4][COST_LIKE[s]])
         out[name] = (lo, hi)
     return out
 
