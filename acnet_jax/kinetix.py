@@ -47,7 +47,9 @@ policies 37 vmapped steps/s at batch 512 for base and Training-time RTC, 26 for 
 12 levels (ACNet partly extrapolated); a 4-level group: policies 3.6 min, X_eval 80-110k env-steps/s (2048
 envs: one cell per call, e = 1..4; RTC's VJP: 44-85k) and 113-122k at e = 1 with two d's per call (RTC 55k),
 env-only 137k, so 5-12 s per cell: the full grid does not fit the ~25 min for 12 levels (sweep_budget_s
-bounds it; headline cells run first).
+bounds it; headline cells run first). With every scheme's policy in the loop, the 12-level sweep at the
+full preset's 512 episodes (BID 128) is 6.8-9.3 min for the headline and 25.3-42.1 min for the full grid,
+before compile, on one H200 (experiments/results/kinetix/env_scaling_s67/).
 """
 from __future__ import annotations
 
