@@ -47,7 +47,7 @@ def test_bounds_price_e1_calls_at_e1_rates_and_the_rest_between_e4_and_e1(tmp_pa
     kp = get_preset("tiny", ("schemes=training_rtc", "grid=full", "max_delay_batch=1", "eval_envs=16",
                              "bid_eval_envs=4"))
     steps = {e: 2 * 16 * -(-64 // e) * e for e in range(1, 9)}
-    e1 = sum(steps[e] for e in (1, 1))  # the headline: d = 0 and d = 1 both at e = 1
+    e1 = 2 * steps[1]  # the headline: d = 0 and d = 1 both at e = 1
     rest = sum(steps[e] for e in range(2, 9)) + sum(steps[e] for e in range(2, 8))
     texts = [_report(1, {"training_rtc": 100}), _report(4, {"naive": 400, "rtc": 7})]
     got = es.bounds(kp, texts)
