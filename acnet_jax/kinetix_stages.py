@@ -255,9 +255,17 @@ class _PPOProgress:
             eta = (self.cfg.num_updates - 1 - i) * self.cfg.steps_per_update * self.n / rate
             speed = f"  {rate:,.0f} env-steps/s  ETA {eta:,.0f}s"
         r, s = np.array(vals).T
-        mean = lambda x: float(np.nanmean(x)) if np.isfinite(x).any() else float("nan")  # noqa: E731
-        self.log(f"[experts] update {i + 1}/{self.cfg.num_updates}{speed}  return {mean(r):.3f}  "
-                 f"success {mean(s):.3f} (mean of {self.n} runs)")
+        self.log(f"[experts] update {i + 1}/{self.cfg.num_updates}{speed}  return {finite_mean(r):.3f}  "
+                 f"success {finite_mean(s):.3f} (mean of {self.n} runs)")
+
+
+def finite_mean(x, axis=None):
+    """The mean over the finite entries (PPO logs NaN for an update in which no episode ended); NaN where there
+    are none, without np.nanmean's "Mean of empty slice" warning (short runs, e.g. 2 updates of 64 steps)."""
+    x = np.asarray(x, np.float64)
+    ok = np.isfinite(x)
+    n = ok.sum(axis)
+    return np.where(n > 0, np.where(ok, x, 0.0).sum(axis) / np.maximum(n, 1), np.nan)
 
 
 def _round_bf16(tree):
@@ -325,7 +333,7 @@ def train_experts(kp: KinetixPreset, env, levels, key, log=print) -> tuple[dict,
         "levels": list(kp.levels), "solve": solve.tolist(), "random_solve": random_solve.mean(1).tolist(),
         "kept": [k[:n] for k, n in zip(kept, n_kept)],
         "mixture_solve": [float(solve[lv, kept[lv][:n_kept[lv]]].mean()) for lv in range(L)],
-        "final_train_success": np.nanmean(curve[..., -max(1, curve.shape[-1] // 10):], -1).tolist(),
+        "final_train_success": finite_mean(curve[..., -max(1, curve.shape[-1] // 10):], -1).tolist(),
         "compile_s": t_compile + t_ev_compile, "train_s": t_train, "eval_s": t_eval, "env_steps": env_steps,
         "env_steps_per_s": env_steps / t_train, "eval_env_steps": 2 * L * S * n_eval * env.max_steps,
     }

@@ -8,6 +8,7 @@ import dataclasses
 import pathlib
 import subprocess
 import sys
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -129,6 +130,17 @@ def test_experts_one_file_per_level(tmp_path):
     with pytest.raises(checkpoint.CheckpointError, match="ppo_steps"):
         ks.load_experts(tmp_path, kinetix.get_preset("tiny", ["ppo_steps=2048"]))
     assert ks.expert_path(tmp_path, "/x/my_level.json").name.startswith("my_level-")
+
+
+def test_finite_mean_skips_updates_without_episodes():
+    """PPO's success curve is NaN where no episode ended: the per-run tail mean skips those, NaN (no warning)
+    for a run with none."""
+    curve = np.array([[np.nan, 0.5, 1.0], [np.nan, np.nan, np.nan]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = ks.finite_mean(curve, -1)
+        assert ks.finite_mean(curve) == 0.75 and np.isnan(ks.finite_mean([np.nan, np.inf]))
+    np.testing.assert_array_equal(got, [0.75, np.nan])
 
 
 def test_choose_substitutes():
