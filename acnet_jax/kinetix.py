@@ -42,10 +42,11 @@ Budgets from throughput (`--preset probe` measures every rate below into stages.
             scheme: 24 (full grid) or 5 (headline), sync 8 or 4; the full preset's grid is 80 calls of 24
             programs (kinetix_sweep.plan_calls), 168 of 16 with max_delay_batch=1 (8 schemes)
 plus the compile times (compile_s), overlapped where the code can. Measured on one H100 (experiments/results/
-kinetix*/): X_ppo 259k env-steps/s (24 runs x 512 envs; experts stage 288 s; 178k at 8 runs), X_data 222k (data 26 s),
-policies 37 vmapped steps/s at batch 512 for base and Training-time RTC, 26 for ACNet (K = 4): ~7.3 min for
-12 levels (ACNet partly extrapolated; measured whole on one H200: 357 s at 45 and 33 steps/s, experiments/
-results/kinetix/stage_times_s68/); a 4-level group: policies 3.6 min, X_eval 80-110k env-steps/s (2048
+kinetix*/): X_ppo 259k env-steps/s (24 runs x 512 envs; experts stage 288 s, 269.5 s in
+experiments/results/kinetix/stage_times_s69/; 178k at 8 runs), X_data 222k (data 26 s), policies 37 vmapped
+steps/s at batch 512 for base and Training-time RTC, 26 for ACNet (K = 4): ~7.3 min for 12 levels (ACNet
+partly extrapolated; measured whole on one H200: 357 s at 45 and 33 steps/s, experiments/results/kinetix/
+stage_times_s68/); a 4-level group: policies 3.6 min, X_eval 80-110k env-steps/s (2048
 envs: one cell per call, e = 1..4; RTC's VJP: 44-85k) and 113-122k at e = 1 with two d's per call (RTC 55k),
 env-only 137k, so 5-12 s per cell: the full grid does not fit the ~25 min for 12 levels (sweep_budget_s
 bounds it; headline cells run first). With every scheme's policy in the loop, the 12-level sweep at the
