@@ -14,6 +14,7 @@ lower and upper (`bounds`), with no device work.
 
     python -m experiments.env_scaling --out FILE.md [--plot FILE.png] [--steps 64] [--sweep-s 240] [--set ...]
     python -m experiments.env_scaling --bounds REPORT.md ... [--set ...]   # minutes from --sweep-s reports
+(`--bounds` prices the episode counts the reports swept, where --set does not name eval_envs, bid_eval_envs.)
 """
 from __future__ import annotations
 
@@ -102,6 +103,13 @@ def report_rates(text: str) -> tuple[int, dict[str, int], dict[str, float]]:
     rates = {s: float(r.replace(",", "")) for s, r in re.findall(r"^\| (\w+) \| ([0-9,]+) \|", text, re.M)
              if s in COST_LIKE}
     return int(d.group(1)), {"eval_envs": int(sizes.group(1)), "bid_eval_envs": int(sizes.group(2))}, rates
+
+
+def report_sizes(texts: list[str], knobs) -> tuple[str, ...]:
+    """The episode counts the first report swept, as --set knobs, each one the knobs do not name: the rates
+    hold at the batches they were measured at, so --bounds prices those (reports that disagree: `bounds` says)."""
+    named = {k.split("=")[0] for k in knobs}
+    return tuple(f"{k}={v}" for k, v in report_rates(texts[0])[1].items() if k not in named)
 
 
 def bounds(kp: KinetixPreset, texts: list[str]) -> dict[str, tuple[float, float]]:
@@ -246,8 +254,9 @@ def main(argv=None) -> None:
     if a.bounds:
         if extra := [f for f, v in (("--sweep-s", a.sweep_s), ("--out", a.out), ("--plot", a.plot)) if v]:
             raise ValueError(f"--bounds reads reports only: drop {', '.join(extra)}")
-        kp = get_preset(a.preset, ISSUE_SET + tuple(a.set))
-        for name, (lo, hi) in bounds(kp, [pathlib.Path(f).read_text() for f in a.bounds]).items():
+        texts = [pathlib.Path(f).read_text() for f in a.bounds]
+        kp = get_preset(a.preset, ISSUE_SET + report_sizes(texts, a.set) + tuple(a.set))
+        for name, (lo, hi) in bounds(kp, texts).items():
             print(f"{name}: {lo / 60:.1f} - {hi / 60:.1f} min")
         return
     if a.steps < 1:

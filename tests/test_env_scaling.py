@@ -60,6 +60,14 @@ def test_bounds_price_e1_calls_at_e1_rates_and_the_rest_between_e4_and_e1(tmp_pa
              "bid_eval_envs=4", "--bounds", str(tmp_path / "r0.md"), str(tmp_path / "r1.md")])
     lo, hi = got["grid"]
     assert capsys.readouterr().out.splitlines()[0] == f"grid: {lo / 60:.1f} - {hi / 60:.1f} min"
+    # without --set's episode counts it prices the reports' (16, BID 4), not the issue's 2048 (BID 512)
+    es.main(["--preset", "tiny", "--set", "schemes=training_rtc", "grid=full", "max_delay_batch=1", "--bounds",
+             str(tmp_path / "r0.md"), str(tmp_path / "r1.md")])
+    assert capsys.readouterr().out.splitlines()[0] == f"grid: {lo / 60:.1f} - {hi / 60:.1f} min"
+    with pytest.raises(ValueError, match=r"swept \{'eval_envs': 16, 'bid_eval_envs': 4\}, not this preset's "
+                                         r"eval_envs=2048, bid_eval_envs=4$"):  # a count --set names must match
+        es.main(["--preset", "tiny", "--set", "schemes=training_rtc", "eval_envs=2048", "--bounds",
+                 str(tmp_path / "r0.md"), str(tmp_path / "r1.md")])
     with pytest.raises(ValueError, match="no rate measured for naive at e = 4"):
         es.bounds(kp, texts[:1])
     with pytest.raises(ValueError, match=r"swept \{'eval_envs': 2048, 'bid_eval_envs': 4\}, not this preset's"):
