@@ -105,13 +105,6 @@ def report_rates(text: str) -> tuple[int, dict[str, int], dict[str, float]]:
     return int(d.group(1)), {"eval_envs": int(sizes.group(1)), "bid_eval_envs": int(sizes.group(2))}, rates
 
 
-def report_sizes(texts: list[str], knobs) -> tuple[str, ...]:
-    """The episode counts the first report swept, as --set knobs, each one the knobs do not name: the rates
-    hold at the batches they were measured at, so --bounds prices those (reports that disagree: `bounds` says)."""
-    named = {k.split("=")[0] for k in knobs}
-    return tuple(f"{k}={v}" for k, v in report_rates(texts[0])[1].items() if k not in named)
-
-
 def bounds(kp: KinetixPreset, texts: list[str]) -> dict[str, tuple[float, float]]:
     """(lower, upper) seconds of kp's sweep, full grid and headline, no compile, from the schemes' measured
     rates with the policy in the loop (reports of main at delay 1, e = 1, and at delay 4, e = 4). Upper: every
@@ -255,7 +248,10 @@ def main(argv=None) -> None:
         if extra := [f for f, v in (("--sweep-s", a.sweep_s), ("--out", a.out), ("--plot", a.plot)) if v]:
             raise ValueError(f"--bounds reads reports only: drop {', '.join(extra)}")
         texts = [pathlib.Path(f).read_text() for f in a.bounds]
-        kp = get_preset(a.preset, ISSUE_SET + report_sizes(texts, a.set) + tuple(a.set))
+        # the rates hold at the batches they were measured at: price the first report's episode counts, where
+        # --set (applied after, so it wins) names none; `bounds` refuses a report that swept other counts
+        sizes = tuple(f"{k}={v}" for k, v in report_rates(texts[0])[1].items())
+        kp = get_preset(a.preset, sizes + tuple(a.set))
         for name, (lo, hi) in bounds(kp, texts).items():
             print(f"{name}: {lo / 60:.1f} - {hi / 60:.1f} min")
         return
