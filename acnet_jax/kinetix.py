@@ -29,7 +29,8 @@ d) cells, each with the fingerprint of the policies it was swept with: the sweep
 on a fresh machine whose retrained policies have the same fingerprint), sweep_meta.json (complete or not),
 sweep.csv when the sweep is complete.
 Outputs (--out): experts.csv, sweep.csv, table.md, success_vs_delay.png, success_vs_horizon.png (the full
-grid's e > max(1, d) cells, once some are complete), stages.json.
+grid's e > max(1, d) cells, once some are complete), stages.json (each stage's, and the latest command's
+`startup` and `total` wall time).
 
 Budgets from throughput (`--preset probe` measures every rate below into stages.json; L = 12 levels):
   experts   T = L * ppo_seeds * ppo_steps / X_ppo                       (experts.env_steps_per_s)
@@ -51,7 +52,9 @@ envs: one cell per call, e = 1..4; RTC's VJP: 44-85k) and 113-122k at e = 1 with
 env-only 137k, so 5-12 s per cell: the full grid does not fit the ~25 min for 12 levels (sweep_budget_s
 bounds it; headline cells run first). With every scheme's policy in the loop, the 12-level sweep at the
 full preset's 512 episodes (BID 128) is 6.8-9.3 min for the headline and 25.3-42.1 min for the full grid,
-before compile, on one H200 (experiments/results/kinetix/env_scaling_s67/).
+before compile, on one H200 (experiments/results/kinetix/env_scaling_s67/). The whole 12-level pipeline at
+the default budget, one command on one H200: ~21.7 min, the stages 20.3 min of it, the sweep 36 of the
+headline's 39 cells (experiments/results/kinetix/pipeline_s70/).
 """
 from __future__ import annotations
 
@@ -63,6 +66,8 @@ import json
 import pathlib
 import sys
 import time
+
+_T_IMPORT = time.perf_counter()  # under `python -m`, the process's start near enough: before jax's import
 
 import jax
 import numpy as np
@@ -341,7 +346,8 @@ def _group_arg(arg) -> tuple[pathlib.Path, tuple[str, ...] | None]:
 
 
 class _Stages:
-    """stages.json: one entry per stage (device, command, wall time, rates), kept across commands."""
+    """stages.json: one entry per stage (device, command, wall time, rates), kept across commands; `startup`
+    and `total` (see `run`) are the latest command's."""
 
     def __init__(self, path: pathlib.Path, command: str):
         self.path, self.command = path, command
@@ -371,15 +377,18 @@ def _check_json_config(path: pathlib.Path, want: dict) -> dict:
 
 
 def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=print, command: str = "",
-        deadline_s: float = 0.0) -> dict:
+        deadline_s: float = 0.0, t_start: float | None = None) -> dict:
     """Run (or resume) the named stages; returns {stage: what it did}. See the module docstring.
 
     deadline_s > 0: no new sweep job starts once this many seconds have passed since the call began (a
-    device call of fixed length), on top of kp.sweep_budget_s.
+    device call of fixed length), on top of kp.sweep_budget_s. t_start: the perf_counter the command's own
+    time counts from (default: this call's start; `main` passes the module's import), for stages.json's
+    `startup` (to the first stage: imports, the levels loaded and stacked) and `total` (to the end).
     """
     from envs.kinetix import KinetixEnv, stack_levels
 
     t_call = time.perf_counter()
+    t_start = t_call if t_start is None else t_start
     run_dir, out = pathlib.Path(run_dir), pathlib.Path(out_dir)
     kg, idx = ks.group_preset(kp), ks.group_index(kp)  # the level group the later stages run on
     gdir = run_dir / ks.group_dir(kp)
@@ -405,6 +414,8 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
             f"(run dir {gdir})")
     k_exp, k_data, k_pol, k_sweep = jax.random.split(jax.random.key(kp.seed), 4)
     did, memo = {}, {}
+    jax.block_until_ready(g_levels)
+    book.record("startup", time.perf_counter() - t_start, levels=len(idx))
 
     # ---- experts: one file per level (ks.expert_path); a group trains only its own levels that lack one
     if "experts" in stages:
@@ -558,6 +569,7 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
         write_sweep_outputs(kg, rows, pct, solve, out, missing)
         log(f"[sweep] wrote {out / 'sweep.csv'}, {out / 'table.md'}")
         log((out / "table.md").read_text())
+    book.record("total", time.perf_counter() - t_start, did=did)
     return did
 
 
@@ -617,7 +629,7 @@ def main(argv=None) -> None:
         kp = dataclasses.replace(kp, levels=tuple(res["levels"]), subset=tuple(res["chosen"].values()))
         deadline_s = max(1e-9, deadline_s - (time.perf_counter() - t0)) if deadline_s else 0.0
     did = run(kp, args.run_dir, args.out, parse_stages(args.stage), args.force, command=command,
-              deadline_s=deadline_s)
+              deadline_s=deadline_s, t_start=None if args.screen_substitutes else _T_IMPORT)  # not the screen
     print(json.dumps(did))
 
 

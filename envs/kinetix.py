@@ -154,28 +154,32 @@ class KinetixEnv:
         if not (isinstance(max_steps, int) and max_steps >= 1):
             raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
         path = _level_path(level)
-        state, level_static, level_params = load_from_json_file(path)
         static = static_env_params_from_size("l")  # frame_skip 2, 4 motor + 2 thruster bindings
         sizes = ("num_polygons", "num_circles", "num_joints", "num_thrusters")
-        if any(getattr(level_static, k) > getattr(static, k) for k in sizes):
-            raise ValueError(f"Kinetix level {level!r} is larger than size L: {level_static}")
-        if any(getattr(level_static, k) != getattr(static, k) for k in sizes):
-            state = expand_env_state(state, static)  # pad s/m levels to L shapes
-
         self.name = os.path.splitext(os.path.basename(path))[0]
         self.path = path
         self.action_noise = float(action_noise)
         self.max_steps = max_steps
         self.action_dim = NUM_MOTORS + NUM_THRUSTERS
         self.translational_dims = (0, 1)
-        # Kinetix's own time-out is disabled (set past ours) so `t >= max_steps` is the only one.
-        self.env_params = level_params.replace(max_timesteps=max_steps + 1)
         self.static_params = static
-        self._env = make_kinetix_env(
-            ActionType.CONTINUOUS, ObservationType.SYMBOLIC_FLAT, None, self.env_params, static, auto_reset=False
-        )
-        self._level = state.replace(timestep=jnp.asarray(0, jnp.int32))
-        self._reset_obs = jax.jit(self._env.get_obs)(self._level)
+        # Built on the host, then moved once: kinetix's JSON import is ~11k tiny eager ops a level, a kernel
+        # launch each on a GPU (the 12 levels' start took ~80 s on an H200, estimated, against ~33 s on 2 CPU
+        # cores; session 70).
+        with jax.default_device(jax.devices("cpu")[0]):
+            state, level_static, level_params = load_from_json_file(path)
+            if any(getattr(level_static, k) > getattr(static, k) for k in sizes):
+                raise ValueError(f"Kinetix level {level!r} is larger than size L: {level_static}")
+            if any(getattr(level_static, k) != getattr(static, k) for k in sizes):
+                state = expand_env_state(state, static)  # pad s/m levels to L shapes
+            # Kinetix's own time-out is disabled (set past ours) so `t >= max_steps` is the only one.
+            self.env_params = level_params.replace(max_timesteps=max_steps + 1)
+            self._env = make_kinetix_env(ActionType.CONTINUOUS, ObservationType.SYMBOLIC_FLAT, None,
+                                         self.env_params, static, auto_reset=False)
+            level0 = state.replace(timestep=jnp.asarray(0, jnp.int32))
+            reset_obs = jax.jit(self._env.get_obs)(level0)
+        # to the default device, uncommitted as if made there (device_put(x) would leave x on the CPU)
+        self._level, self._reset_obs = jax.tree.map(jnp.asarray, jax.device_get((level0, reset_obs)))
         self.obs_dim = int(self._reset_obs.shape[0])
         self._lo = jnp.array([-1.0] * NUM_MOTORS + [0.0] * NUM_THRUSTERS, jnp.float32)
         self._hi = jnp.ones((self.action_dim,), jnp.float32)

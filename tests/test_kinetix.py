@@ -78,6 +78,19 @@ def test_shapes_and_fields(env):
     assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.array_equal(a, b)), ts, ts2))
 
 
+def test_level_built_on_host_lands_on_the_default_device(env):
+    # KinetixEnv loads a level on the CPU backend, then moves it: it must end on the default device (here the
+    # suite's second CPU device, tests/conftest.py), uncommitted (so sharded programs can take it), the same
+    dev = jax.devices()[-1]
+    with jax.default_device(dev):
+        env1 = KinetixEnv("grasp_easy", max_steps=64)
+    built = (env1.level, env1._reset_obs)
+    assert all(x.devices() == {dev} and not x.committed for x in jax.tree.leaves(built))
+    same = jax.tree.map(lambda a, b: a.dtype == b.dtype and bool(np.array_equal(a, b)), built,
+                        (env.level, env._reset_obs))
+    assert jax.tree.all(same)
+
+
 def test_noise_before_clipping(env):
     keys = jax.random.split(jax.random.key(1), 256)
     pa = jax.vmap(env.process_action, in_axes=(None, 0))

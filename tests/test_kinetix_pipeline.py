@@ -59,7 +59,11 @@ def test_stages_write_artifacts(piped):
 
 def test_stages_json_rates(piped):
     st = json.loads((piped["out"] / "stages.json").read_text())
-    assert set(st) == {"experts", "data", "policies", "sweep"}
+    assert set(st) == {"startup", "experts", "data", "policies", "sweep", "total"}
+    # startup and total are the latest command's (the fixture's third, the sweep): the levels loaded, then
+    # every stage it ran within its total
+    assert st["startup"]["levels"] == len(LEVELS) and st["total"]["did"] == piped["logs"]["sweep_did"]
+    assert st["total"]["wall_s"] >= st["startup"]["wall_s"] + st["sweep"]["wall_s"]
     for v in st.values():
         assert v["device"].startswith("cpu") and v["wall_s"] > 0 and v["num_devices"] == jax.device_count()
         assert v["command"].startswith("python -m acnet_jax.kinetix")
