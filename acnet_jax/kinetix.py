@@ -53,8 +53,8 @@ env-only 137k, so 5-12 s per cell: the full grid does not fit the ~25 min for 12
 bounds it; headline cells run first). With every scheme's policy in the loop, the 12-level sweep at the
 full preset's 512 episodes (BID 128) is 6.8-9.3 min for the headline and 25.3-42.1 min for the full grid,
 before compile, on one H200 (experiments/results/kinetix/env_scaling_s67/). The whole 12-level pipeline at
-the default budget, one command on one H200: ~21.7 min, the stages 20.3 min of it, the sweep 36 of the
-headline's 39 cells (experiments/results/kinetix/pipeline_s70/).
+the default budget, one command on one H200: ~21.7 min (the stages' 20.3 min measured, the start's ~80 s
+estimated), the sweep 36 of the headline's 39 cells (experiments/results/kinetix/pipeline_s70/).
 """
 from __future__ import annotations
 
@@ -415,7 +415,8 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
     k_exp, k_data, k_pol, k_sweep = jax.random.split(jax.random.key(kp.seed), 4)
     did, memo = {}, {}
     jax.block_until_ready(g_levels)
-    book.record("startup", time.perf_counter() - t_start, levels=len(idx))
+    book.record("startup", t_up := time.perf_counter() - t_start, levels=len(idx))
+    log(f"[start] {len(idx)} levels loaded and stacked {t_up:.1f}s after the command began")
 
     # ---- experts: one file per level (ks.expert_path); a group trains only its own levels that lack one
     if "experts" in stages:
