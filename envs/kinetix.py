@@ -164,7 +164,7 @@ class KinetixEnv:
         self.translational_dims = (0, 1)
         self.static_params = static
         # Built on the host, then moved once: kinetix's JSON import is ~11k tiny eager ops a level, a kernel
-        # launch each on a GPU (the 12 levels' start took ~80 s on an H200, estimated, against ~33 s on 2 CPU
+        # launch each on a GPU (the 12 levels' start took ~80 s on an H200, estimated, against ~31 s on 2 CPU
         # cores; session 70).
         with jax.default_device(jax.devices("cpu")[0]):
             state, level_static, level_params = load_from_json_file(path)
