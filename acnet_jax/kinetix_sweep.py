@@ -330,7 +330,8 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
                     on_cell(s, e, d, cell)
     finally:
         for p_ in (lower_pool, pool):
-            p_.shutdown(wait=False, cancel_futures=True)  # compiles no job will use are dropped
+            # queued compiles no job will use are dropped; running ones cannot be (kinetix.leave exits without them)
+            p_.shutdown(wait=False, cancel_futures=True)
     timing["wall_s"] = time.perf_counter() - t0
     timing["env_steps_per_s"] = timing["env_steps"] / timing["run_s"] if timing["run_s"] else None
     timing["missing"] = [list(c) for c in missing]

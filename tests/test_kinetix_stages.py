@@ -248,3 +248,25 @@ def test_added_knob_keeps_older_artifacts_at_its_default(tmp_path):
         checkpoint.load(path, expected_config=ks.expert_config(hot))
     with pytest.raises(ValueError, match="ent_coef.*-0.1"):
         kinetix.get_preset("tiny", ["ppo_ent_coef=-0.1"])
+
+
+def test_cli_leaves_without_waiting_for_background_compiles():
+    """`python -m acnet_jax.kinetix` exits through kinetix.leave: a sweep cut by its budget leaves compiles
+    running that no cell will use, and a plain exit would join them (here a 600-s sleep: the timeout fails
+    the test). An error still exits 1 with its traceback."""
+    root = str(pathlib.Path(__file__).parents[1])
+    code = """
+import concurrent.futures, time
+from acnet_jax import kinetix
+pool = concurrent.futures.ThreadPoolExecutor(1)
+pool.submit(time.sleep, 600)
+pool.shutdown(wait=False, cancel_futures=True)  # as kinetix_sweep.run_sweep leaves its pools
+kinetix.leave(3)
+"""
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180, cwd=root)
+    assert res.returncode == 3, res.stderr[-2000:]
+    assert "[exit] rc 3, not waiting for 1 background threads" in res.stdout
+    res = subprocess.run([sys.executable, "-m", "acnet_jax.kinetix", "--preset", "tiny", "--stage", "bogus"],
+                         capture_output=True, text=True, timeout=180, cwd=root)
+    assert res.returncode == 1 and "bogus" in res.stderr and "Traceback" in res.stderr, res.stderr[-2000:]
+    assert "[exit]" not in res.stdout  # no thread left: a plain exit
