@@ -45,16 +45,18 @@ Budgets from throughput (`--preset probe` measures every rate below into stages.
 plus the compile times (compile_s), overlapped where the code can. Measured on one H100 (experiments/results/
 kinetix*/): X_ppo 259k env-steps/s (24 runs x 512 envs; experts stage 288 s, 269.5 s in
 experiments/results/kinetix/stage_times_s69/; 178k at 8 runs), X_data 222k (data 26 s), policies 37 vmapped
-steps/s at batch 512 for base and Training-time RTC, 26 for ACNet (K = 4): ~7.3 min for 12 levels (ACNet
-partly extrapolated; measured whole on one H200: 357 s at 45 and 33 steps/s, experiments/results/kinetix/
-stage_times_s68/); a 4-level group: policies 3.6 min, X_eval 80-110k env-steps/s (2048
-envs: one cell per call, e = 1..4; RTC's VJP: 44-85k) and 113-122k at e = 1 with two d's per call (RTC 55k),
-env-only 137k, so 5-12 s per cell: the full grid does not fit the ~25 min for 12 levels (sweep_budget_s
-bounds it; headline cells run first). With every scheme's policy in the loop, the 12-level sweep at the
-full preset's 512 episodes (BID 128) is 6.8-9.3 min for the headline and 25.3-42.1 min for the full grid,
-before compile, on one H200 (experiments/results/kinetix/env_scaling_s67/). The whole 12-level pipeline at
-the default budget, one command on one H200: ~21.7 min (the stages' 20.3 min measured, the start's ~80 s
-estimated), the sweep 36 of the headline's 39 cells (experiments/results/kinetix/pipeline_s70/).
+steps/s at batch 512 for base and Training-time RTC, 25 for ACNet (K = 4): ~7.3 min for 12 levels by those
+rates, 529 s (8.8 min) measured whole with the compiles (experiments/results/kinetix/pipeline_s71/); on one
+H200 357-416 s at 45 and 33 steps/s (stage_times_s68/, pipeline_s70/); a 4-level group: policies 3.6 min,
+X_eval 80-110k env-steps/s (2048 envs: one cell per call, e = 1..4; RTC's VJP: 44-85k) and 113-122k at e = 1
+with two d's per call (RTC 55k), env-only 137k, so 5-12 s per cell: the full grid does not fit the ~25 min for
+12 levels (sweep_budget_s bounds it; headline cells run first). With every scheme's policy in the loop, the
+12-level sweep at the full preset's 512 episodes (BID 128) is 6.8-9.3 min for the headline and 25.3-42.1 min
+for the full grid, before compile, on one H200 (experiments/results/kinetix/env_scaling_s67/). The whole
+12-level pipeline at the default budget, one command on one H200: ~21.7 min (the stages' 20.3 min measured,
+the start's ~80 s estimated), the sweep 36 of the headline's 39 cells
+(experiments/results/kinetix/pipeline_s70/); on one H100 with sweep_budget_s=300: 20.5 min measured, the start
+41.1 s, 16 cells (pipeline_s71/).
 """
 from __future__ import annotations
 
