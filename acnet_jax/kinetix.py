@@ -65,12 +65,9 @@ import concurrent.futures
 import csv
 import dataclasses
 import json
-import os
 import pathlib
 import sys
-import threading
 import time
-import traceback
 
 _T_IMPORT = time.perf_counter()  # under `python -m`, the process's start near enough: before jax's import
 
@@ -639,25 +636,5 @@ def main(argv=None) -> None:
     print(json.dumps(did))
 
 
-def leave(rc: int) -> None:
-    """Exit with rc, without waiting for background compiles. A sweep stopped by its budget or deadline leaves
-    up to compile_workers XLA compiles running for programs no cell will use (a compile cannot be stopped), and
-    the interpreter joins those threads at exit: session 71's H100 run still held its GPU 99 s after its last
-    output (when last looked at), and a resume there would have found the pipeline still running. Every output
-    is written by then (atomically), so the process leaves without them (an XLA cache entry cut mid-write is
-    compressed, so jax's read of it fails, warns and compiles again)."""
-    busy = [t for t in threading.enumerate() if t is not threading.main_thread() and t.is_alive() and not t.daemon]
-    if not busy:
-        sys.exit(rc)
-    print(f"[exit] rc {rc}, not waiting for {len(busy)} background threads (compiles no cell will use)", flush=True)
-    sys.stderr.flush()
-    os._exit(rc)
-
-
 if __name__ == "__main__":
-    try:
-        main()
-    except Exception:  # printed here, since os._exit (in leave) skips the interpreter's own report
-        traceback.print_exc()
-        leave(1)
-    leave(0)
+    kw.cli(main)

@@ -19,8 +19,11 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import math
+import os
+import sys
 import threading
 import time
+import traceback
 from typing import NamedTuple
 
 import jax
@@ -330,7 +333,7 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
                     on_cell(s, e, d, cell)
     finally:
         for p_ in (lower_pool, pool):
-            # queued compiles no job will use are dropped; running ones cannot be (kinetix.leave exits without them)
+            # queued compiles no job will use are dropped; running ones cannot be (leave() exits without them)
             p_.shutdown(wait=False, cancel_futures=True)
     timing["wall_s"] = time.perf_counter() - t0
     timing["env_steps_per_s"] = timing["env_steps"] / timing["run_s"] if timing["run_s"] else None
@@ -362,3 +365,28 @@ def level_mean_rows(rows: list[dict], e_of_d=None) -> list[dict]:
                     "handoff_jump": float(np.mean([r["handoff_jump"] for r in rs])),
                     "mean_length": float(np.mean([r["mean_length"] for r in rs]))})
     return out
+
+
+def leave(rc: int) -> None:
+    """Exit with rc, without waiting for background compiles. A sweep stopped by its budget or deadline leaves
+    up to compile_workers XLA compiles running for programs no cell will use (a compile cannot be stopped), and
+    the interpreter joins those threads at exit: session 71's H100 run still held its GPU 99 s after its last
+    output (when last looked at), and a resume there would have found the pipeline still running. Every output
+    is written by then (atomically), so the process leaves without them (an XLA cache entry cut mid-write is
+    compressed, so jax's read of it fails, warns and compiles again)."""
+    busy = [t for t in threading.enumerate() if t is not threading.main_thread() and t.is_alive() and not t.daemon]
+    if not busy:
+        sys.exit(rc)
+    print(f"[exit] rc {rc}, not waiting for {len(busy)} background threads (compiles no cell will use)", flush=True)
+    sys.stderr.flush()
+    os._exit(rc)
+
+
+def cli(main) -> None:
+    """The `__main__` of a command that sweeps (acnet_jax.kinetix, experiments.env_scaling): main(), then leave."""
+    try:
+        main()
+    except Exception:  # printed here, since os._exit (in leave) skips the interpreter's own report
+        traceback.print_exc()
+        leave(1)
+    leave(0)

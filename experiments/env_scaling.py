@@ -289,4 +289,4 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    kw.cli(main)  # a --sweep-s sweep ends cut by its budget: leave without its compiles

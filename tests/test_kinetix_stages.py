@@ -251,17 +251,17 @@ def test_added_knob_keeps_older_artifacts_at_its_default(tmp_path):
 
 
 def test_cli_leaves_without_waiting_for_background_compiles():
-    """`python -m acnet_jax.kinetix` exits through kinetix.leave: a sweep cut by its budget leaves compiles
-    running that no cell will use, and a plain exit would join them (here a 600-s sleep: the timeout fails
-    the test). An error still exits 1 with its traceback."""
+    """`python -m acnet_jax.kinetix` (and experiments.env_scaling) exit through kinetix_sweep.cli and leave: a
+    sweep cut by its budget leaves compiles running that no cell will use, and a plain exit would join them
+    (here a 600-s sleep: the timeout fails the test). An error still exits 1 with its traceback."""
     root = str(pathlib.Path(__file__).parents[1])
     code = """
 import concurrent.futures, time
-from acnet_jax import kinetix
+from acnet_jax import kinetix_sweep
 pool = concurrent.futures.ThreadPoolExecutor(1)
 pool.submit(time.sleep, 600)
 pool.shutdown(wait=False, cancel_futures=True)  # as kinetix_sweep.run_sweep leaves its pools
-kinetix.leave(3)
+kinetix_sweep.leave(3)
 """
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180, cwd=root)
     assert res.returncode == 3, res.stderr[-2000:]
