@@ -165,7 +165,7 @@ class KinetixEnv:
         self.static_params = static
         # Built on the host, then moved once: kinetix's JSON import is ~11k tiny eager ops a level, a kernel
         # launch each on a GPU (the 12 levels' start took ~80 s on an H200, estimated, against ~31 s on 2 CPU
-        # cores; session 70).
+        # cores; session 70; built so, 41.1 s measured on an H100, session 71).
         with jax.default_device(jax.devices("cpu")[0]):
             state, level_static, level_params = load_from_json_file(path)
             if any(getattr(level_static, k) > getattr(static, k) for k in sizes):
