@@ -108,6 +108,12 @@ PAPER = {"naive": (.89, .74, .69, .55, .46, .61), "rtc": (.91, .75, .80, .72, .6
 PAPER_ACNET_PCT = 20
 
 
+def _parse_bool(item: str, v: str) -> bool:
+    if v.lower() not in ("true", "false", "1", "0"):
+        raise ValueError(f"bad override {item!r}: a bool is true, false, 1 or 0")
+    return v.lower() in ("true", "1")
+
+
 def get_preset(name: str, overrides=()) -> KinetixPreset:
     """A named preset with `name=value` overrides (tuples comma-separated)."""
     if name not in PRESETS:
@@ -122,7 +128,7 @@ def get_preset(name: str, overrides=()) -> KinetixPreset:
         if t.startswith("tuple"):
             kw[k] = tuple(int(x) if "int" in t else x for x in v.split(",") if x)
         else:
-            kw[k] = {"int": int, "float": float, "str": str}[t](v)
+            kw[k] = _parse_bool(item, v) if t == "bool" else {"int": int, "float": float, "str": str}[t](v)
     return dataclasses.replace(PRESETS[name], **kw)
 
 
@@ -481,12 +487,22 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
             did["data"] = "collected"
 
     # ---- policies
+    ahead = None  # kinetix_sweep.Programs started before the policies exist
     if "policies" in stages or "sweep" in stages:
         missing = [p for p in _artifacts(run_dir, "policies", kp) if not p.exists()]
         if missing and "policies" not in stages:
             raise FileNotFoundError(f"missing {', '.join(map(str, missing))}: run --stage policies first")
         t = time.perf_counter()
-        run_obj, info = ks.train_policies(kg, env, get_data, gdir, k_pol, log)
+        if missing and "sweep" in stages and kg.compile_ahead and not _artifacts(run_dir, "sweep", kp)[1].exists():
+            # the sweep's first programs compile on the host while the policies train on the device
+            ahead = kw.compile_ahead(kg, env, g_levels, ks.abstract_run(kg, env, get_data()[1]), k_sweep)
+            log(f"[sweep] compiling its first {len(ahead.started)} programs while the policies train")
+        try:
+            run_obj, info = ks.train_policies(kg, env, get_data, gdir, k_pol, log)
+        except BaseException:
+            if ahead is not None:
+                ahead.close()
+            raise
         fp = run_obj.fingerprint(levels=len(idx))  # the real levels', as trained or loaded
         if missing:
             steps = {n: v["steps_per_level"] for n, v in info.items() if "steps_per_level" in v}
@@ -552,7 +568,7 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                     budget = min(budget, left) if budget else left
                     log(f"[sweep] --deadline-s {deadline_s:.0f}: {left:.0f}s of it left for new cells")
                 rows, timing = kw.run_sweep(dataclasses.replace(kg, sweep_budget_s=budget), env, g_levels, run_obj,
-                                            k_sweep, dict(done), on_cell, log)
+                                            k_sweep, dict(done), on_cell, log, ahead)
                 bench = kw.env_only_rate(prog.result()) if prog else None
             if bench:
                 log(f"[sweep] env-only stepping: {bench['env_steps_per_s']:,.0f} env-steps/s "
@@ -566,7 +582,7 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                         env_steps=timing["env_steps"], async_eval_env_steps_per_s=timing["env_steps_per_s"],
                         env_only_env_steps_per_s=bench and bench["env_steps_per_s"], env_only=bench,
                         per_scheme=timing["per_scheme"], calls=timing["calls"], programs=timing["programs"],
-                        program_times=timing["program_times"],
+                        program_times=timing["program_times"], programs_ahead=timing["programs_ahead"],
                         max_delay_batch=kg.max_delay_batch, fingerprint=fp, cells_resumed=n_before,
                         cells_missing=len(timing["missing"]), budget_s=budget)
             did["sweep"] = "evaluated" if complete else f"partial ({len(timing['missing'])} cells left)"

@@ -106,6 +106,9 @@ class KinetixPreset:
     sweep_budget_s: float = _knob(480.0, None)    # no new sweep job starts after this (0 = none); resumable
     env_bench_steps: int = _knob(256, None)       # env-only stepping for the throughput figure (0 = skip)
     compile_workers: int = _knob(8, None)         # sweep programs compiled ahead, in parallel
+    # The sweep's first compile_workers programs start compiling when the policies start training (host CPU
+    # beside a busy GPU), from their shapes alone (kinetix_stages.abstract_run); False: at the sweep's start.
+    compile_ahead: bool = _knob(True, None)
     # Sweep cells of one (scheme, e) run as one call vmapped over up to this many delays: Kinetix steps faster
     # per env at bigger batches. Results do not depend on it but for float rounding (1: one cell per call).
     max_delay_batch: int = _knob(5, None)
@@ -124,6 +127,8 @@ class KinetixPreset:
             if f.type == "int" and (isinstance(v, bool) or not isinstance(v, int) or v < (0 if f.name in (
                     "seed", "env_bench_steps", "warmup_steps") else 1)):
                 raise ValueError(f"KinetixPreset.{f.name} must be a positive int, got {v!r}")
+            if f.type == "bool" and not isinstance(v, bool):
+                raise ValueError(f"KinetixPreset.{f.name} must be a bool, got {v!r}")
         if not self.sweep_budget_s >= 0:
             raise ValueError(f"KinetixPreset.sweep_budget_s must be >= 0, got {self.sweep_budget_s!r}")
         if self.keep_experts > self.ppo_seeds:
@@ -663,6 +668,22 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
     stats = stacked(cache["stats"])
     run = pipeline.Run(p, cfg, stats, base, trtc, acnet_lib.split(b24["params"])[0], acn, b24["params"])
     return run, info
+
+
+def abstract_run(kp: KinetixPreset, env, stats: data.NormStats) -> pipeline.Run:
+    """The Run train_policies returns, its policies as ShapeDtypeStructs (shapes, dtypes, shardings; nothing
+    computed): enough to lower the sweep's programs, so they can compile while the policies train
+    (kinetix_sweep.Programs). stats: the data's normalisation (get_data), padded and sharded here as there."""
+    p = policy_preset(kp)
+    cfg = pipeline.model_config(p, env)
+    keys = level_keys(jax.random.key(0), kp)
+    policy = jax.eval_shape(jax.vmap(lambda k: model.init(k, cfg)), keys)
+    adapter = jax.eval_shape(jax.vmap(lambda k, pool: acnet_lib.init(k, cfg, p.acnet, pool)), keys, policy["pool"])
+    sh = level_sharding()  # as train_policies' outputs: every leaf's leading (level) axis sharded
+    policy, adapter = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sh), (policy, adapter))
+    frozen, head = acnet_lib.split(policy)
+    return pipeline.Run(p, cfg, shard_leading(stats, padded(len(kp.levels))), policy, policy, frozen,
+                        {"pool": head["pool"], "acnet": adapter}, policy)
 
 
 def param_report(run: pipeline.Run) -> dict:

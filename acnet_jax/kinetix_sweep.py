@@ -232,8 +232,109 @@ def _take(tree, i: int):
     return jax.tree.map(lambda x: x[i], tree)
 
 
+class Programs:
+    """The sweep's compiled programs, one per Call.program: lowered by one thread in order of first use (tracing
+    holds the GIL, so parallel lowerings only delay each other) and compiled by up to kp.compile_workers threads
+    ahead of the jobs that run them.
+
+    Built from a Run of ShapeDtypeStructs (kinetix_stages.abstract_run), it can start before the policies exist:
+    `kinetix.run` starts the first programs while the policies train and passes it to run_sweep (`ahead`),
+    which takes its programs once `misfit` finds the trained Run has their shapes, dtypes and shardings.
+    """
+
+    def __init__(self, kp: KinetixPreset, env, levels, run: pipeline.Run, key):
+        self.kp, self.env, self.levels, self.run = kp, env, levels, run
+        lp = padded(len(kp.levels))
+        n_max = max(episodes(kp, s) for s in kp.schemes)
+        self.keys = {d: shard_leading(jax.vmap(lambda k: jax.random.split(k, n_max))(
+            level_keys(jax.random.fold_in(key, d), kp)), lp) for d in set(kp.delays) | {0}}
+        self.stacked = NamedSharding(level_sharding().mesh, PartitionSpec(None, "levels"))  # (k, levels, episodes)
+        # One program per (e, episode count, k); it holds the branches of the schemes run at that count.
+        self.group, self.bnames = _program_groups(kp)
+        self.t0 = time.perf_counter()
+        self._lower = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, kp.compile_workers))
+        self._futs = {}
+
+    def call_args(self, ds, n):
+        """Keys and delays of a call over ds: cell (s, e, d) draws keys[d][:, :n] whether batched or not."""
+        if len(ds) == 1:  # the unbatched program: max_delay_batch = 1 is the one-cell-per-call sweep
+            return self.keys[ds[0]][:, :n], jnp.int32(ds[0])
+        return (jax.device_put(jnp.stack([self.keys[d][:, :n] for d in ds]), self.stacked),
+                jnp.asarray(ds, jnp.int32))
+
+    def _lower_prog(self, e, n, k):
+        with LOWER_LOCK:
+            t = time.perf_counter()
+            fn = _cell_fn(self.run, self.env, self.bnames[n], e)
+            if k > 1:  # k delays side by side: keys (k, Lp, n), d (k,); the Trace gains a leading k axis
+                fn = jax.vmap(fn, (None, None, None, 0, 0, None, None))
+            lowered = jax.jit(fn).lower(self.levels, self.run.stats, _scheme_params(self.run, self.group[n][0]),
+                                        *self.call_args((0,) * k, n), jnp.int32(0), jnp.int32(0))
+            return lowered, time.perf_counter() - t
+
+    def _compile_prog(self, lowered_fut):
+        lowered, t_lower = lowered_fut.result()
+        t = time.perf_counter()
+        fn = lowered.compile()
+        now = time.perf_counter()
+        return fn, t_lower, now - t, now  # (lower, compile, ready): XLA's compile runs beside up to workers - 1
+
+    def prefetch(self, order: list, pk) -> None:
+        """Queue program pk and the next compile_workers - 1 of `order` (programs in order of first use)."""
+        for pe in order[order.index(pk):][: max(1, self.kp.compile_workers)]:
+            if pe not in self._futs:
+                self._futs[pe] = self._pool.submit(self._compile_prog, self._lower.submit(self._lower_prog, *pe))
+
+    @property
+    def started(self) -> list:
+        """The programs queued or compiled so far."""
+        return list(self._futs)
+
+    def get(self, pk):
+        """(compiled program, lower_s, compile_s, ready perf_counter time, waited_s); prefetch it first."""
+        t = time.perf_counter()
+        fn, t_l, t_c, ready = self._futs[pk].result()
+        return fn, t_l, t_c, ready, time.perf_counter() - t
+
+    def misfit(self, kp: KinetixPreset, run: pipeline.Run) -> str:
+        """Why `run` cannot be passed to these programs ('' if it can): they were lowered from another preset, or
+        one of its arrays has another shape, dtype or sharding than the one lowered from (as jax checks a call)."""
+        if dataclasses.replace(kp, sweep_budget_s=0.0) != dataclasses.replace(self.kp, sweep_budget_s=0.0):
+            return "another preset"
+        for n, ss in self.group.items():
+            want, got = (self.run.stats, _scheme_params(self.run, ss[0])), (run.stats, _scheme_params(run, ss[0]))
+            if jax.tree.structure(want) != jax.tree.structure(got):
+                return f"the policies' pytree at {n} episodes"
+            for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(want)[0], jax.tree.leaves(got)):
+                if (a.shape, a.dtype) != (b.shape, b.dtype) or not b.sharding.is_equivalent_to(a.sharding, a.ndim):
+                    return (f"{jax.tree_util.keystr(path)}: lowered from {a.dtype}{list(a.shape)} {a.sharding}, "
+                            f"given {b.dtype}{list(b.shape)} {b.sharding}")
+        return ""
+
+    def close(self) -> None:
+        """Drop the queued compiles; running ones cannot be stopped (leave() exits without them)."""
+        for p_ in (self._lower, self._pool):
+            p_.shutdown(wait=False, cancel_futures=True)
+
+
+def program_order(calls: list[Call]) -> list[tuple[int, int, int]]:
+    """The programs of `calls` (plan_calls) in order of first use."""
+    return list(dict.fromkeys(c.program for c in calls if c.run))
+
+
+def compile_ahead(kp: KinetixPreset, env, levels, run: pipeline.Run, key) -> Programs:
+    """Programs for a sweep with no cell done yet, its first compile_workers programs already queued: pass it
+    to run_sweep as `ahead`. run may be kinetix_stages.abstract_run (the policies still to be trained)."""
+    programs = Programs(kp, env, levels, run, key)
+    order = program_order(plan_calls(kp, work_items(kp)))
+    if order:
+        programs.prefetch(order, order[0])
+    return programs
+
+
 def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells: dict | None = None,
-              on_cell=None, log=print) -> tuple[list[dict], dict]:
+              on_cell=None, log=print, ahead: Programs | None = None) -> tuple[list[dict], dict]:
     """Every (scheme, e, d) cell on all levels (`levels` padded and sharded). Returns (rows, timing).
 
     done_cells: {(scheme, e, d): rows} already computed (resume); on_cell(scheme, e, d, rows) is called after
@@ -241,6 +342,8 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
     many seconds have passed: timing["missing"] lists the cells left (a later call resumes them). Random
     numbers are shared per d across schemes and e (paired comparison; BID's fewer episodes are the first of
     them), batched or not; each level's stream is its own (kinetix_stages.level_keys: the same in a level group).
+    ahead: Programs started earlier with the same key (`kinetix.run`: while the policies trained); its
+    programs are used if they fit `run`, else it is closed and the programs compiled again.
     """
     L, names = len(kp.levels), level_names(kp)
     lp = padded(L)
@@ -248,61 +351,33 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
     done_cells = dict(done_cells or {})
     todo = [c for c in work_items(kp) if c not in done_cells]
     calls = plan_calls(kp, todo)
-    n_max = max(episodes(kp, s) for s in kp.schemes)
-    keys = {d: shard_leading(jax.vmap(lambda k: jax.random.split(k, n_max))(
-        level_keys(jax.random.fold_in(key, d), kp)), lp) for d in set(kp.delays) | {0}}
-    stacked = NamedSharding(level_sharding().mesh, PartitionSpec(None, "levels"))  # (k, levels, episodes)
-    # One program per (e, episode count, k); it holds the branches of the schemes run at that count.
-    group, bnames = _program_groups(kp)
+    if ahead is not None and (why := ahead.misfit(kp, run)):
+        log(f"[sweep] the programs compiled ahead do not fit these policies ({why}): compiling them again")
+        ahead.close()
+        ahead = None
+    programs = ahead or Programs(kp, env, levels, run, key)
+    bnames = programs.bnames
     ids = {s: _branch_ids(kp, bnames, s) for s in kp.schemes}
     tids = {s: _trace_id(kp, bnames, s) for s in kp.schemes}
     params = {s: _scheme_params(run, s) for s in kp.schemes}
     i32 = jnp.int32
 
-    def call_args(ds, n):
-        """Keys and delays of a call over ds: cell (s, e, d) draws keys[d][:, :n] whether batched or not."""
-        if len(ds) == 1:  # the unbatched program: max_delay_batch = 1 is the one-cell-per-call sweep
-            return keys[ds[0]][:, :n], i32(ds[0])
-        return jax.device_put(jnp.stack([keys[d][:, :n] for d in ds]), stacked), jnp.asarray(ds, i32)
-
-    def lower_prog(e, n, k):
-        with LOWER_LOCK:
-            t = time.perf_counter()
-            fn = _cell_fn(run, env, bnames[n], e)
-            if k > 1:  # k delays side by side: keys (k, Lp, n), d (k,); the Trace gains a leading k axis
-                fn = jax.vmap(fn, (None, None, None, 0, 0, None, None))
-            lowered = jax.jit(fn).lower(levels, run.stats, params[group[n][0]], *call_args((0,) * k, n),
-                                        i32(0), i32(0))
-            return lowered, time.perf_counter() - t
-
-    def compile_prog(lowered_fut):
-        lowered, t_lower = lowered_fut.result()
-        t = time.perf_counter()
-        fn = lowered.compile()
-        now = time.perf_counter()
-        # (lower, compile, ready since t0): where the wait for a program goes (the GIL-bound lowering, done in
-        # order of first use by one thread, or XLA's compile beside up to compile_workers - 1 others)
-        return fn, (t_lower, now - t, now - t0)
-
     timing = {"compile_s": 0.0, "run_s": 0.0, "env_steps": 0, "per_scheme": {}, "cells_done_before": len(done_cells),
-              "program_times": []}
+              "program_times": [], "programs_ahead": len(ahead.started) if ahead else 0}
     rows = [r for rs in done_cells.values() for r in rs]
-    progs = list(dict.fromkeys(c.program for c in calls if c.run))
-    timing["programs"], timing["calls"] = len(progs), 0  # programs planned for the cells to do; calls run
+    order = program_order(calls)
+    timing["programs"], timing["calls"] = len(order), 0  # programs planned for the cells to do; calls run
     t0 = time.perf_counter()
     if todo:
         log(f"[sweep] {len(todo)} cells of {L} levels ({kp.eval_envs} episodes, BID {kp.bid_eval_envs}) in "
-            f"{sum(bool(c.run) for c in calls)} calls of <= {kp.max_delay_batch} delays; compiling {len(progs)} "
+            f"{sum(bool(c.run) for c in calls)} calls of <= {kp.max_delay_batch} delays; compiling {len(order)} "
             f"programs with {kp.compile_workers} threads"
+            + (f" ({len(programs.started)} started ahead)" if ahead else "")
             + (f"; budget {kp.sweep_budget_s:.0f}s" if kp.sweep_budget_s else ""))
     traces = {}  # (*_trace_id, e, d, n) -> Trace: sync reuses naive's d = 0 cell
     missing = []
     n_done = 0  # cells finished by this call
-    # Tracing and lowering hold the GIL, so parallel lowerings only delay each other: one thread lowers in
-    # order of first use (the first job's program is ready first), the pool runs XLA's compiles side by side.
-    lower_pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
-    pool = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, kp.compile_workers))
-    futs, compiled = {}, {}
+    compiled = {}
     try:
         for j, c in enumerate(calls):
             if kp.sweep_budget_s and time.perf_counter() - t0 > kp.sweep_budget_s:
@@ -314,21 +389,17 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
             (bi, fi), tid = ids[s], tids[s]
             if c.run:
                 pk, k = c.program, len(c.run)
-                # Compile ahead in order of first use: this job's program and the next compile_workers - 1.
-                for pe in progs[progs.index(pk):][: max(1, kp.compile_workers)]:
-                    if pe not in futs:
-                        futs[pe] = pool.submit(compile_prog, lower_pool.submit(lower_prog, *pe))
+                programs.prefetch(order, pk)  # this job's program and the next compile_workers - 1
                 if pk not in compiled:
-                    t_wait = time.perf_counter()
-                    fn, (t_l, t_c, t_ready) = futs[pk].result()
-                    t_wait = time.perf_counter() - t_wait
+                    fn, t_l, t_c, ready, t_wait = programs.get(pk)
                     compiled[pk] = fn
                     timing["compile_s"] += t_l + t_c
+                    # ready_s: since this sweep began (< 0: compiled ahead, before it)
                     timing["program_times"].append({"e": pk[0], "episodes": pk[1], "k": pk[2], "lower_s": t_l,
-                                                    "compile_s": t_c, "ready_s": t_ready, "waited_s": t_wait})
+                                                    "compile_s": t_c, "ready_s": ready - t0, "waited_s": t_wait})
                     log(f"[sweep] program e={pk[0]} n={pk[1]} k={pk[2]}: lowered {t_l:.1f}s, compiled {t_c:.1f}s, "
-                        f"ready at {t_ready:.0f}s (waited {t_wait:.1f}s)")
-                c_keys, c_ds = call_args(c.run, n)
+                        f"ready at {ready - t0:.0f}s (waited {t_wait:.1f}s)")
+                c_keys, c_ds = programs.call_args(c.run, n)
                 t = time.perf_counter()
                 out = jax.device_get(compiled[pk](levels, run.stats, params[s], c_keys, c_ds, i32(bi), i32(fi)))
                 el = time.perf_counter() - t
@@ -356,9 +427,7 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
                 if on_cell is not None:
                     on_cell(s, e, d, cell)
     finally:
-        for p_ in (lower_pool, pool):
-            # queued compiles no job will use are dropped; running ones cannot be (leave() exits without them)
-            p_.shutdown(wait=False, cancel_futures=True)
+        programs.close()  # queued compiles no job will use are dropped
     timing["wall_s"] = time.perf_counter() - t0
     timing["env_steps_per_s"] = timing["env_steps"] / timing["run_s"] if timing["run_s"] else None
     timing["missing"] = [list(c) for c in missing]

@@ -199,8 +199,12 @@ def test_level_group_reproduces_its_levels_and_merges(piped, tmp_path):
     logs = []
     did = kinetix.run(kp, run_dir, tmp_path / "out_g", ["data", "policies", "sweep"], log=logs.append)
     assert did == {"experts": "resumed", "data": "collected", "policies": "trained", "sweep": "evaluated"}
-    assert any("7 cells of 1 levels (16 episodes, BID 16) in 6 calls of <= 1 delays; compiling 1 programs" in ln
-               for ln in logs)
+    # policies and sweep in one command: the sweep's program was compiled from the policies' shapes while they
+    # trained (kinetix_sweep.compile_ahead) and fits them; the bit-for-bit match below holds through it
+    assert any("7 cells of 1 levels (16 episodes, BID 16) in 6 calls of <= 1 delays; compiling 1 programs with 2 "
+               "threads (1 started ahead)" in ln for ln in logs)
+    assert not any("do not fit" in ln for ln in logs)
+    assert json.loads((tmp_path / "out_g" / "stages.json").read_text())["sweep"]["programs_ahead"] == 1
     g = run_dir / "group_0"
     for name in ("data.json", "base.ckpt", "acnet.ckpt", "sweep.csv", "sweep_cells.jsonl"):
         assert (g / name).exists() and not (run_dir / name).exists(), name

@@ -188,6 +188,12 @@ def test_preset_and_cli_parsing():
         kinetix.get_preset("tiny", ["delays=0,5"])
     with pytest.raises(ValueError, match="schemes"):
         kinetix.get_preset("tiny", ["schemes=naive,magic"])
+    assert kinetix.get_preset("tiny", ["compile_ahead=false"]).compile_ahead is False
+    assert kinetix.get_preset("tiny", ["compile_ahead=1"]).compile_ahead is True
+    with pytest.raises(ValueError, match="'compile_ahead=yes'.*true, false, 1 or 0"):
+        kinetix.get_preset("tiny", ["compile_ahead=yes"])
+    with pytest.raises(ValueError, match="compile_ahead must be a bool, got 1"):
+        dataclasses.replace(kinetix.get_preset("tiny"), compile_ahead=1)
     # stage configs nest: a later stage depends on every earlier knob; throughput knobs on none
     assert set(kp.stage_config("experts")) < set(kp.stage_config("data")) < set(kp.stage_config("sweep"))
     assert "env_bench_steps" not in kp.stage_config("sweep")
@@ -215,6 +221,35 @@ def test_each_scheme_indexes_its_own_branches_in_both_switches():
         bi, fi = kw._branch_ids(kp, bnames, s)
         b = schemes.SAMPLER.get(s, s)
         assert names[bi] == b and kw.first_branches(names)[fi] == schemes.FIRST_CHUNK.get(b, b)
+
+
+def test_programs_compiled_ahead_check_the_policies_they_are_given():
+    """kinetix_sweep.Programs lowered from kinetix_stages.abstract_run (shapes only, before training) takes a Run
+    of real arrays of those shapes, dtypes and shardings, and names what differs otherwise (nothing compiles)."""
+    kp = kinetix.get_preset("tiny")
+    envs = [KinetixEnv(lv, max_steps=kp.max_steps) for lv in LEVELS]
+    levels = ks.shard_leading(stack_levels(envs), ks.padded(len(LEVELS)))
+    od, ad = envs[0].obs_dim, envs[0].action_dim
+    stats = data.NormStats(*(jnp.zeros((len(LEVELS), n)) for n in (od, od, ad, ad)))
+    arun = ks.abstract_run(kp, envs[0], stats)
+    assert ks.padded(len(LEVELS)) == 2 and arun.stats.obs_min.shape == (2, od)
+    programs = kw.Programs(kp, envs[0], levels, arun, jax.random.key(0))
+    assert programs.started == []
+
+    def real(tree, dtype=None):
+        return jax.tree.map(lambda a: jax.device_put(jnp.zeros(a.shape, dtype or a.dtype), a.sharding), tree)
+
+    fields = ("base", "training_rtc", "acnet_frozen", "acnet_trainable", "base24")
+    run = dataclasses.replace(arun, **{f: real(getattr(arun, f)) for f in fields})
+    assert programs.misfit(kp, run) == ""
+    assert programs.misfit(dataclasses.replace(kp, sweep_budget_s=9.0), run) == ""  # the budget is no program's
+    assert programs.misfit(dataclasses.replace(kp, eval_envs=32), run) == "another preset"
+    adapter = {**run.acnet_trainable, "acnet": real(run.acnet_trainable["acnet"], jnp.float16)}
+    why = programs.misfit(kp, dataclasses.replace(run, acnet_trainable=adapter))
+    assert "['acnet']" in why and "lowered from float32" in why and "given float16" in why
+    one = jax.tree.map(lambda x: jax.device_put(x, jax.devices()[0]), run.base)  # not sharded over the 2 devices
+    why = programs.misfit(kp, dataclasses.replace(run, base=one, training_rtc=one, base24=one))
+    assert "['policy']" in why and "SingleDeviceSharding" in why
 
 
 def test_merge_entry_names_a_dir_and_maybe_its_levels(tmp_path):
