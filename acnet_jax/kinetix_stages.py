@@ -553,6 +553,18 @@ def _vmapped_epoch(loss_fn, tcfg: TrainConfig):
                    out_shardings=level_sharding())
 
 
+def tree_misfit(want, got) -> str:
+    """Why arrays `got` cannot be passed to a program lowered from `want` ('' if they can): another pytree, or a
+    leaf with another shape, dtype or sharding (as jax checks a compiled program's call)."""
+    if jax.tree.structure(want) != jax.tree.structure(got):
+        return "another pytree"
+    for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(want)[0], jax.tree.leaves(got)):
+        if (a.shape, a.dtype) != (b.shape, b.dtype) or not b.sharding.is_equivalent_to(a.sharding, a.ndim):
+            return (f"{jax.tree_util.keystr(path)}: lowered from {a.dtype}{list(a.shape)} {a.sharding}, "
+                    f"given {b.dtype}{list(b.shape)} {b.sharding}")
+    return ""
+
+
 def _stacked_epochs(name, ep, trainable, opt, frozen, ds, key, epochs, tcfg: TrainConfig, kp: KinetixPreset, log):
     """train.run_epochs over a vmapped epoch `ep`; history = level means plus the last epoch per level."""
     n_levels = len(kp.levels)
@@ -622,17 +634,56 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
         return {"stats": stats, "model": {} if m is None else m}
 
     base_epoch = []  # one compiled base epoch for base24 and its continuation
+    ahead = {}  # stage -> (future of its compiled epoch, the arguments it was lowered from)
 
     def base_ep():
         if not base_epoch:
             base_epoch.append(_vmapped_epoch(train.base_loss_fn(cfg, p.flow), tc))
         return base_epoch[0]
 
+    def trtc_ep():
+        return _vmapped_epoch(train.training_rtc_loss_fn(cfg, p.flow, tc), tc)
+
+    def acnet_ep():
+        return _vmapped_epoch(train.acnet_loss_fn(cfg, p.acnet, p.flow, tc), tc)
+
+    def acnet_start(params):  # ACNet's (trainable, frozen model) from an epoch-24 base
+        frozen, head = acnet_lib.split(params)
+        init = jax.vmap(lambda k, pool: acnet_lib.init(k, cfg, p.acnet, pool))
+        return {"pool": head["pool"], "acnet": jax.jit(init, out_shardings=level_sharding())(
+            level_keys(jax.random.fold_in(ka, 0), kp), head["pool"])}, frozen
+
+    def epoch_for(name, make, tr, op, fr):
+        """The stage's epoch: compiled ahead if its arguments fit the ones it was lowered from, else jitted."""
+        if name not in ahead:
+            return make()
+        fut, lowered_from = ahead.pop(name)
+        why = tree_misfit(lowered_from, (tr, op, fr))
+        if not why:
+            return fut.result()
+        log(f"[{name}] the epoch compiled ahead does not fit ({why}): compiling it again")
+        return make()
+
     def do_base24(ds, stats):
         params = jax.jit(jax.vmap(lambda k: model.init(k, cfg)), out_shardings=level_sharding())(
             level_keys(jax.random.fold_in(k24, 0), kp))
-        params, opt, h = _stacked_epochs("base", base_ep(), params,
-                                         _opt_init(params), fz(stats), ds, k24, tc.base_epochs, tc, kp, log)
+        opt = _opt_init(params)
+        todo = [n for n in ("training_rtc", "acnet") if not pipeline._ckpt(run_dir, n).exists()]
+        if kp.compile_ahead and todo:
+            # Training-time RTC's and ACNet's epochs compile on the host while base24 trains on the device,
+            # lowered from arrays shaped as base24's outputs (these initial ones: only their shapes are read)
+            pool = concurrent.futures.ThreadPoolExecutor(1)
+            tr_a, fr_a = acnet_start(params)
+            args = {"training_rtc": (trtc_ep, params, opt, fz(stats)),
+                    "acnet": (acnet_ep, tr_a, _opt_init(tr_a), fz(stats, fr_a))}
+            keys = level_keys(k24, kp)
+            for n in todo:
+                make, *a = args[n]
+                ahead[n] = (pool.submit(lambda m=make, a=a: m().lower(*a, ds, keys).compile()), a)
+            pool.shutdown(wait=False)
+            log(f"[policies] compiling the {' and '.join(todo)} epochs while base24 trains")
+        params, opt, h = _stacked_epochs("base", base_ep(), params, opt, fz(stats), ds, k24, tc.base_epochs, tc,
+                                         kp, log)
         pipeline.save_opt(run_dir, jax.device_get(_head(opt, L)), rc)  # before base24.ckpt, as pipeline.train_run
         return {"params": params}, h
 
@@ -647,18 +698,15 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
         return {"params": params}, h
 
     def do_trtc(ds, stats):
-        ep = _vmapped_epoch(train.training_rtc_loss_fn(cfg, p.flow, tc), tc)
-        params, _, h = _stacked_epochs("training_rtc", ep, b24["params"], _opt_init(b24["params"]),
-                                       fz(stats), ds, kr, tc.extra_epochs, tc, kp, log)
+        params, opt, fr = b24["params"], _opt_init(b24["params"]), fz(stats)
+        params, _, h = _stacked_epochs("training_rtc", epoch_for("training_rtc", trtc_ep, params, opt, fr), params,
+                                       opt, fr, ds, kr, tc.extra_epochs, tc, kp, log)
         return {"params": params}, h
 
     def do_acnet(ds, stats):
-        frozen, head = acnet_lib.split(b24["params"])
-        init = jax.vmap(lambda k, pool: acnet_lib.init(k, cfg, p.acnet, pool))
-        tr = {"pool": head["pool"], "acnet": jax.jit(init, out_shardings=level_sharding())(
-            level_keys(jax.random.fold_in(ka, 0), kp), head["pool"])}
-        ep = _vmapped_epoch(train.acnet_loss_fn(cfg, p.acnet, p.flow, tc), tc)
-        tr, _, h = _stacked_epochs("acnet", ep, tr, _opt_init(tr), fz(stats, frozen), ds, ka,
+        tr, frozen = acnet_start(b24["params"])
+        opt, fr = _opt_init(tr), fz(stats, frozen)
+        tr, _, h = _stacked_epochs("acnet", epoch_for("acnet", acnet_ep, tr, opt, fr), tr, opt, fr, ds, ka,
                                    tc.extra_epochs, tc, kp, log)
         return {"trainable": tr}, h
 

@@ -35,7 +35,7 @@ from jax.sharding import NamedSharding, PartitionSpec
 
 from acnet_jax import deploy, pipeline, rollout, schemes, sweep
 from acnet_jax.kinetix_stages import (ACT_HI, ACT_LO, KinetixPreset, level_keys, level_names, level_sharding,
-                                     padded, shard_leading)
+                                     padded, shard_leading, tree_misfit)
 
 
 # Held while a program is traced and lowered (Python, under the GIL); XLA's compile runs outside it.
@@ -299,17 +299,13 @@ class Programs:
 
     def misfit(self, kp: KinetixPreset, run: pipeline.Run) -> str:
         """Why `run` cannot be passed to these programs ('' if it can): they were lowered from another preset, or
-        one of its arrays has another shape, dtype or sharding than the one lowered from (as jax checks a call)."""
+        one of its arrays has another shape, dtype or sharding than the one lowered from (tree_misfit)."""
         if dataclasses.replace(kp, sweep_budget_s=0.0) != dataclasses.replace(self.kp, sweep_budget_s=0.0):
             return "another preset"
         for n, ss in self.group.items():
             want, got = (self.run.stats, _scheme_params(self.run, ss[0])), (run.stats, _scheme_params(run, ss[0]))
-            if jax.tree.structure(want) != jax.tree.structure(got):
-                return f"the policies' pytree at {n} episodes"
-            for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(want)[0], jax.tree.leaves(got)):
-                if (a.shape, a.dtype) != (b.shape, b.dtype) or not b.sharding.is_equivalent_to(a.sharding, a.ndim):
-                    return (f"{jax.tree_util.keystr(path)}: lowered from {a.dtype}{list(a.shape)} {a.sharding}, "
-                            f"given {b.dtype}{list(b.shape)} {b.sharding}")
+            if why := tree_misfit(want, got):
+                return f"at {n} episodes, {why}"
         return ""
 
     def close(self) -> None:

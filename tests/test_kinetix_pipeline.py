@@ -31,6 +31,9 @@ def test_stages_write_artifacts(piped):
     assert logs["experts_did"] == {"experts": "trained"}
     assert logs["data_did"] == {"experts": "resumed", "data": "collected", "policies": "trained"}
     assert logs["sweep_did"]["sweep"] == "evaluated"
+    # the later policy stages' epochs were compiled while base24 trained, and fitted what base24 gave them
+    assert "[policies] compiling the training_rtc and acnet epochs while base24 trains" in logs["data"]
+    assert [ln for ln in logs["data"] if "not fit" in ln] == []
     for name in ("experts/gears.npz", "experts/grasp_easy.npz", "data.json", "base24.ckpt", "base24_opt.ckpt",
                  "base.ckpt", "training_rtc.ckpt", "acnet.ckpt",
                  "sweep.csv", "sweep_cells.jsonl", "sweep_meta.json"):
@@ -203,7 +206,7 @@ def test_level_group_reproduces_its_levels_and_merges(piped, tmp_path):
     # trained (kinetix_sweep.compile_ahead) and fits them; the bit-for-bit match below holds through it
     assert any("7 cells of 1 levels (16 episodes, BID 16) in 6 calls of <= 1 delays; compiling 1 programs with 2 "
                "threads (1 started ahead)" in ln for ln in logs)
-    assert not any("do not fit" in ln for ln in logs)
+    assert not any("not fit" in ln for ln in logs)  # neither the sweep's programs nor the epochs
     assert json.loads((tmp_path / "out_g" / "stages.json").read_text())["sweep"]["programs_ahead"] == 1
     g = run_dir / "group_0"
     for name in ("data.json", "base.ckpt", "acnet.ckpt", "sweep.csv", "sweep_cells.jsonl"):
