@@ -43,8 +43,9 @@ Budgets from throughput (`--preset probe` measures every rate below into stages.
             scheme: 24 (full grid) or 5 (headline), sync 8 or 4; the full preset's grid is 80 calls of 24
             programs (kinetix_sweep.plan_calls), 168 of 16 with max_delay_batch=1 (8 schemes)
 plus the compile times (compile_s), overlapped where the code can: the sweep's programs compile in threads
-ahead of their cells, the first compile_workers of them while the policies train (`compile_ahead`, from session
-73 on; the runs below waited for them at the sweep's start, 193 s on an H100). Measured on one H100
+ahead of their cells, the first compile_workers of them while the policies train, and Training-time RTC's and
+ACNet's epochs while base24 trains (`compile_ahead`, from session 73 on; the runs below waited for them: 193 s at
+the sweep's start and ~77 s in those two stages' first epochs on an H100). Measured on one H100
 (experiments/results/kinetix*/): X_ppo 259k env-steps/s (24 runs x 512 envs; experts stage 288 s, 269.5 s in
 experiments/results/kinetix/stage_times_s69/; 178k at 8 runs), X_data 222k (data 26 s), policies 37 vmapped
 steps/s at batch 512 for base and Training-time RTC, 25 for ACNet (K = 4): ~7.3 min for 12 levels by those

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.tree_util import keystr, tree_flatten_with_path
 
 from acnet_jax import acnet as acnet_lib
 from acnet_jax import checkpoint, data, model, optim, pipeline, ppo, schedule, schemes, train
@@ -106,8 +107,9 @@ class KinetixPreset:
     sweep_budget_s: float = _knob(480.0, None)    # no new sweep job starts after this (0 = none); resumable
     env_bench_steps: int = _knob(256, None)       # env-only stepping for the throughput figure (0 = skip)
     compile_workers: int = _knob(8, None)         # sweep programs compiled ahead, in parallel
-    # The sweep's first compile_workers programs start compiling when the policies start training (host CPU
-    # beside a busy GPU), from their shapes alone (kinetix_stages.abstract_run); False: at the sweep's start.
+    # Compile on the host while the device trains: the sweep's first compile_workers programs from the policies'
+    # shapes (abstract_run) while they train, Training-time RTC's and ACNet's epochs while base24 trains; each is
+    # used once tree_misfit finds it fits what it is given. False: each compiles where it is first used.
     compile_ahead: bool = _knob(True, None)
     # Sweep cells of one (scheme, e) run as one call vmapped over up to this many delays: Kinetix steps faster
     # per env at bigger batches. Results do not depend on it but for float rounding (1: one cell per call).
@@ -556,11 +558,13 @@ def _vmapped_epoch(loss_fn, tcfg: TrainConfig):
 def tree_misfit(want, got) -> str:
     """Why arrays `got` cannot be passed to a program lowered from `want` ('' if they can): another pytree, or a
     leaf with another shape, dtype or sharding (as jax checks a compiled program's call)."""
-    if jax.tree.structure(want) != jax.tree.structure(got):
-        return "another pytree"
-    for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(want)[0], jax.tree.leaves(got)):
+    if (tw := jax.tree.structure(want)) != (tg := jax.tree.structure(got)):
+        pw, pg = ({keystr(k) for k, _ in tree_flatten_with_path(t)[0]} for t in (want, got))
+        only = sorted(pw ^ pg)[:3]
+        return f"another pytree: {'leaves ' + ', '.join(only) if only else f'{tw} given as {tg}'}"
+    for (path, a), b in zip(tree_flatten_with_path(want)[0], jax.tree.leaves(got)):
         if (a.shape, a.dtype) != (b.shape, b.dtype) or not b.sharding.is_equivalent_to(a.sharding, a.ndim):
-            return (f"{jax.tree_util.keystr(path)}: lowered from {a.dtype}{list(a.shape)} {a.sharding}, "
+            return (f"{keystr(path)}: lowered from {a.dtype}{list(a.shape)} {a.sharding}, "
                     f"given {b.dtype}{list(b.shape)} {b.sharding}")
     return ""
 
@@ -679,7 +683,7 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
             keys = level_keys(k24, kp)
             for n in todo:
                 make, *a = args[n]
-                ahead[n] = (pool.submit(lambda m=make, a=a: m().lower(*a, ds, keys).compile()), a)
+                ahead[n] = (pool.submit(lambda m=make, a=a: m().lower(*a, ds, keys).compile()), tuple(a))
             pool.shutdown(wait=False)
             log(f"[policies] compiling the {' and '.join(todo)} epochs while base24 trains")
         params, opt, h = _stacked_epochs("base", base_ep(), params, opt, fz(stats), ds, k24, tc.base_epochs, tc,

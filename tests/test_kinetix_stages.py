@@ -250,6 +250,9 @@ def test_programs_compiled_ahead_check_the_policies_they_are_given():
     one = jax.tree.map(lambda x: jax.device_put(x, jax.devices()[0]), run.base)  # not sharded over the 2 devices
     why = programs.misfit(kp, dataclasses.replace(run, base=one, training_rtc=one, base24=one))
     assert "['policy']" in why and "SingleDeviceSharding" in why
+    x = jnp.zeros(2)
+    assert ks.tree_misfit({"a": x}, {"b": x}) == "another pytree: leaves ['a'], ['b']"
+    assert ks.tree_misfit([x], (x,)).startswith("another pytree: PyTreeDef([*]) given as PyTreeDef((*,))")
 
 
 def test_merge_entry_names_a_dir_and_maybe_its_levels(tmp_path):
