@@ -243,7 +243,7 @@ class Programs:
     """
 
     def __init__(self, kp: KinetixPreset, env, levels, run: pipeline.Run, key):
-        self.kp, self.env, self.levels, self.run = kp, env, levels, run
+        self.kp, self.env, self.levels, self.run, self.key = kp, env, levels, run, key
         lp = padded(len(kp.levels))
         n_max = max(episodes(kp, s) for s in kp.schemes)
         self.keys = {d: shard_leading(jax.vmap(lambda k: jax.random.split(k, n_max))(
@@ -251,7 +251,6 @@ class Programs:
         self.stacked = NamedSharding(level_sharding().mesh, PartitionSpec(None, "levels"))  # (k, levels, episodes)
         # One program per (e, episode count, k); it holds the branches of the schemes run at that count.
         self.group, self.bnames = _program_groups(kp)
-        self.t0 = time.perf_counter()
         self._lower = concurrent.futures.ThreadPoolExecutor(max_workers=1)
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, kp.compile_workers))
         self._futs = {}
@@ -297,11 +296,14 @@ class Programs:
         fn, t_l, t_c, ready = self._futs[pk].result()
         return fn, t_l, t_c, ready, time.perf_counter() - t
 
-    def misfit(self, kp: KinetixPreset, run: pipeline.Run) -> str:
-        """Why `run` cannot be passed to these programs ('' if it can): they were lowered from another preset, or
-        one of its arrays has another shape, dtype or sharding than the one lowered from (tree_misfit)."""
+    def misfit(self, kp: KinetixPreset, run: pipeline.Run, key) -> str:
+        """Why a sweep of kp, run and key cannot use these programs ('' if it can): another preset, another key
+        (the episodes' keys are made here), or an array of `run` with another shape, dtype or sharding than the
+        one lowered from (tree_misfit)."""
         if dataclasses.replace(kp, sweep_budget_s=0.0) != dataclasses.replace(self.kp, sweep_budget_s=0.0):
             return "another preset"
+        if not np.array_equal(jax.random.key_data(key), jax.random.key_data(self.key)):
+            return "another key"
         for n, ss in self.group.items():
             want, got = (self.run.stats, _scheme_params(self.run, ss[0])), (run.stats, _scheme_params(run, ss[0]))
             if why := tree_misfit(want, got):
@@ -347,11 +349,11 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
     done_cells = dict(done_cells or {})
     todo = [c for c in work_items(kp) if c not in done_cells]
     calls = plan_calls(kp, todo)
-    if ahead is not None and (why := ahead.misfit(kp, run)):
+    if ahead is not None and (why := ahead.misfit(kp, run, key)):
         log(f"[sweep] the programs compiled ahead do not fit these policies ({why}): compiling them again")
         ahead.close()
         ahead = None
-    programs = ahead or Programs(kp, env, levels, run, key)
+    programs = ahead if ahead is not None else Programs(kp, env, levels, run, key)
     bnames = programs.bnames
     ids = {s: _branch_ids(kp, bnames, s) for s in kp.schemes}
     tids = {s: _trace_id(kp, bnames, s) for s in kp.schemes}

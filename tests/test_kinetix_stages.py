@@ -241,14 +241,16 @@ def test_programs_compiled_ahead_check_the_policies_they_are_given():
 
     fields = ("base", "training_rtc", "acnet_frozen", "acnet_trainable", "base24")
     run = dataclasses.replace(arun, **{f: real(getattr(arun, f)) for f in fields})
-    assert programs.misfit(kp, run) == ""
-    assert programs.misfit(dataclasses.replace(kp, sweep_budget_s=9.0), run) == ""  # the budget is no program's
-    assert programs.misfit(dataclasses.replace(kp, eval_envs=32), run) == "another preset"
+    key = jax.random.key(0)
+    assert programs.misfit(kp, run, key) == ""
+    assert programs.misfit(dataclasses.replace(kp, sweep_budget_s=9.0), run, key) == ""  # no program's knob
+    assert programs.misfit(dataclasses.replace(kp, eval_envs=32), run, key) == "another preset"
+    assert programs.misfit(kp, run, jax.random.key(1)) == "another key"
     adapter = {**run.acnet_trainable, "acnet": real(run.acnet_trainable["acnet"], jnp.float16)}
-    why = programs.misfit(kp, dataclasses.replace(run, acnet_trainable=adapter))
+    why = programs.misfit(kp, dataclasses.replace(run, acnet_trainable=adapter), key)
     assert "['acnet']" in why and "lowered from float32" in why and "given float16" in why
     one = jax.tree.map(lambda x: jax.device_put(x, jax.devices()[0]), run.base)  # not sharded over the 2 devices
-    why = programs.misfit(kp, dataclasses.replace(run, base=one, training_rtc=one, base24=one))
+    why = programs.misfit(kp, dataclasses.replace(run, base=one, training_rtc=one, base24=one), key)
     assert "['policy']" in why and "SingleDeviceSharding" in why
     x = jnp.zeros(2)
     assert ks.tree_misfit({"a": x}, {"b": x}) == "another pytree: leaves ['a'], ['b']"
