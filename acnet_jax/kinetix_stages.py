@@ -555,6 +555,16 @@ def _vmapped_epoch(loss_fn, tcfg: TrainConfig):
                    out_shardings=level_sharding())
 
 
+def _policy_init(cfg):
+    """Per-level policy init, vmapped over a level axis of keys (train_policies and abstract_run)."""
+    return jax.vmap(lambda k: model.init(k, cfg))
+
+
+def _adapter_init(cfg, acfg):
+    """Per-level ACNet init from each level's terminal pooling (train_policies and abstract_run)."""
+    return jax.vmap(lambda k, pool: acnet_lib.init(k, cfg, acfg, pool))
+
+
 def tree_misfit(want, got) -> str:
     """Why arrays `got` cannot be passed to a program lowered from `want` ('' if they can): another pytree, or a
     leaf with another shape, dtype or sharding (as jax checks a compiled program's call)."""
@@ -653,8 +663,7 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
 
     def acnet_start(params):  # ACNet's (trainable, frozen model) from an epoch-24 base
         frozen, head = acnet_lib.split(params)
-        init = jax.vmap(lambda k, pool: acnet_lib.init(k, cfg, p.acnet, pool))
-        return {"pool": head["pool"], "acnet": jax.jit(init, out_shardings=level_sharding())(
+        return {"pool": head["pool"], "acnet": jax.jit(_adapter_init(cfg, p.acnet), out_shardings=level_sharding())(
             level_keys(jax.random.fold_in(ka, 0), kp), head["pool"])}, frozen
 
     def epoch_for(name, make, tr, op, fr):
@@ -669,7 +678,7 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
         return make()
 
     def do_base24(ds, stats):
-        params = jax.jit(jax.vmap(lambda k: model.init(k, cfg)), out_shardings=level_sharding())(
+        params = jax.jit(_policy_init(cfg), out_shardings=level_sharding())(
             level_keys(jax.random.fold_in(k24, 0), kp))
         opt = _opt_init(params)
         todo = [n for n in ("training_rtc", "acnet") if not pipeline._ckpt(run_dir, n).exists()]
@@ -678,12 +687,12 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
             # lowered from arrays shaped as base24's outputs (these initial ones: only their shapes are read)
             pool = concurrent.futures.ThreadPoolExecutor(1)
             tr_a, fr_a = acnet_start(params)
-            args = {"training_rtc": (trtc_ep, params, opt, fz(stats)),
-                    "acnet": (acnet_ep, tr_a, _opt_init(tr_a), fz(stats, fr_a))}
+            args = {"training_rtc": (trtc_ep, (params, opt, fz(stats))),
+                    "acnet": (acnet_ep, (tr_a, _opt_init(tr_a), fz(stats, fr_a)))}
             keys = level_keys(k24, kp)
             for n in todo:
-                make, *a = args[n]
-                ahead[n] = (pool.submit(lambda m=make, a=a: m().lower(*a, ds, keys).compile()), tuple(a))
+                make, a = args[n]
+                ahead[n] = (pool.submit(lambda m=make, a=a: m().lower(*a, ds, keys).compile()), a)
             pool.shutdown(wait=False)
             log(f"[policies] compiling the {' and '.join(todo)} epochs while base24 trains")
         params, opt, h = _stacked_epochs("base", base_ep(), params, opt, fz(stats), ds, k24, tc.base_epochs, tc,
@@ -729,8 +738,8 @@ def abstract_run(kp: KinetixPreset, env, stats: data.NormStats) -> pipeline.Run:
     p = policy_preset(kp)
     cfg = pipeline.model_config(p, env)
     keys = level_keys(jax.random.key(0), kp)
-    policy = jax.eval_shape(jax.vmap(lambda k: model.init(k, cfg)), keys)
-    adapter = jax.eval_shape(jax.vmap(lambda k, pool: acnet_lib.init(k, cfg, p.acnet, pool)), keys, policy["pool"])
+    policy = jax.eval_shape(_policy_init(cfg), keys)
+    adapter = jax.eval_shape(_adapter_init(cfg, p.acnet), keys, policy["pool"])
     sh = level_sharding()  # as train_policies' outputs: every leaf's leading (level) axis sharded
     policy, adapter = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sh), (policy, adapter))
     frozen, head = acnet_lib.split(policy)

@@ -56,8 +56,7 @@ def branches(kp: KinetixPreset, scheme_names=None) -> list[str]:
     """The samplers compiled into a program for these schemes (default kp.schemes; sync and naive_base24 run as
     naive, schemes.SAMPLER)."""
     names = [schemes.SAMPLER.get(s, s) for s in (kp.schemes if scheme_names is None else scheme_names)]
-    firsts = [schemes.FIRST_CHUNK.get(s, s) for s in names]
-    return list(dict.fromkeys(names + firsts))
+    return list(dict.fromkeys(names + first_branches(names)))
 
 
 def first_branches(names: list[str]) -> list[str]:
