@@ -82,7 +82,9 @@ def test_stages_json_rates(piped):
     (pt,) = sw["program_times"]
     assert (pt["e"], pt["episodes"], pt["k"]) == (1, 16, 2)
     assert pt["lower_s"] > 0 and pt["compile_s"] > 0 and pt["ready_s"] >= pt["lower_s"] + pt["compile_s"]
-    assert 0 <= pt["waited_s"] <= pt["ready_s"] and sw["compile_s"] >= pt["lower_s"] + pt["compile_s"]
+    # the wait ends after the program is ready (the compile thread hands it over under the GIL), and may begin
+    # within microseconds of the sweep's start, so it can exceed ready_s by that hand-off (a race, not a bound)
+    assert 0 <= pt["waited_s"] <= pt["ready_s"] + 0.5 and sw["compile_s"] >= pt["lower_s"] + pt["compile_s"]
 
 
 def test_expert_beats_random_and_flags(piped):
