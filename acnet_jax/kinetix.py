@@ -45,7 +45,8 @@ Budgets from throughput (`--preset probe` measures every rate below into stages.
 plus the compile times (compile_s), overlapped where the code can: the sweep's programs compile in threads
 ahead of their cells, the first compile_workers of them while the policies train, and Training-time RTC's and
 ACNet's epochs while base24 trains (`compile_ahead`, from session 73 on; the runs below waited for them: 193 s at
-the sweep's start and ~77 s in those two stages' first epochs on an H100). Measured on one H100
+the sweep's start and ~77 s in those two stages' first epochs on an H100), both from base24's first epoch on
+(session 74: started before it, they made base24 ~90 s slower on an H100). Measured on one H100
 (experiments/results/kinetix*/): X_ppo 259k env-steps/s (24 runs x 512 envs; experts stage 288 s, 269.5 s in
 experiments/results/kinetix/stage_times_s69/; 178k at 8 runs), X_data 222k (data 26 s), policies 37 vmapped
 steps/s at batch 512 for base and Training-time RTC, 25 for ACNet (K = 4): ~7.3 min for 12 levels by those
@@ -496,16 +497,22 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
         if missing and "policies" not in stages:
             raise FileNotFoundError(f"missing {', '.join(map(str, missing))}: run --stage policies first")
         t = time.perf_counter()
-        if missing and "sweep" in stages and kg.compile_ahead and not _artifacts(run_dir, "sweep", kp)[1].exists():
-            # the sweep's first programs compile on the host while the policies train on the device
-            ahead = kw.compile_ahead(kg, env, g_levels, ks.abstract_run(kg, env, get_data()[1]), k_sweep)
-            log(f"[sweep] compiling its first {len(ahead.started)} programs while the policies train")
+        started = []  # the Programs, once train_policies frees the host (after base24's first epoch)
+
+        def start_sweep():  # the sweep's first programs compile on the host while the policies train
+            started.append(kw.compile_ahead(kg, env, g_levels, ks.abstract_run(kg, env, get_data()[1]), k_sweep))
+            log(f"[sweep] compiling its first {len(started[0].started)} programs while the policies train")
+
+        early = (missing and "sweep" in stages and kg.compile_ahead
+                 and not _artifacts(run_dir, "sweep", kp)[1].exists())
         try:
-            run_obj, info = ks.train_policies(kg, env, get_data, gdir, k_pol, log)
+            run_obj, info = ks.train_policies(kg, env, get_data, gdir, k_pol, log,
+                                              on_host_free=start_sweep if early else None)
         except BaseException:
-            if ahead is not None:
-                ahead.close()
+            for a in started:
+                a.close()
             raise
+        ahead = started[0] if started else None
         fp = run_obj.fingerprint(levels=len(idx))  # the real levels', as trained or loaded
         if missing:
             steps = {n: v["steps_per_level"] for n, v in info.items() if "steps_per_level" in v}

@@ -579,8 +579,10 @@ def tree_misfit(want, got) -> str:
     return ""
 
 
-def _stacked_epochs(name, ep, trainable, opt, frozen, ds, key, epochs, tcfg: TrainConfig, kp: KinetixPreset, log):
-    """train.run_epochs over a vmapped epoch `ep`; history = level means plus the last epoch per level."""
+def _stacked_epochs(name, ep, trainable, opt, frozen, ds, key, epochs, tcfg: TrainConfig, kp: KinetixPreset, log,
+                    after_first=None):
+    """train.run_epochs over a vmapped epoch `ep`; history = level means plus the last epoch per level.
+    after_first(): called once the first epoch (its compile included) has finished."""
     n_levels = len(kp.levels)
     per_level, seconds = [], []
 
@@ -592,8 +594,9 @@ def _stacked_epochs(name, ep, trainable, opt, frozen, ds, key, epochs, tcfg: Tra
         return tr, op, jax.tree.map(lambda x: jnp.mean(x[:n_levels]), m)
 
     steps = ds.obs.shape[1] // tcfg.batch_size
+    after = None if after_first is None else (lambda i: after_first() if i == 0 else None)
     tr, op, hist = train.run_epochs(name, epoch, trainable, opt, frozen, ds, key, epochs, tcfg.batch_size, log,
-                                    steps_per_epoch=steps)
+                                    steps_per_epoch=steps, after_epoch=after)
     return tr, op, {"mean": hist, "last_per_level": per_level[-1] if per_level else {}, "epoch_s": seconds}
 
 
@@ -606,10 +609,14 @@ def policy_run_config(kp: KinetixPreset, env) -> dict:
     return {**pipeline.run_config(p, pipeline.model_config(p, env)), "kinetix": kp.stage_config("policies")}
 
 
-def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) -> tuple[pipeline.Run, dict]:
+def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print,
+                   on_host_free=None) -> tuple[pipeline.Run, dict]:
     """The four equal-exposure stages for all levels at once; each resumes from its checkpoint in run_dir.
 
     get_data() -> (raw ds, stats, report) is only called when some stage still has to train.
+    on_host_free(): called once, when work may compile beside training (kinetix.run: the sweep's first
+    programs): after base24's first epoch, or before the next stage when base24 is resumed. Until then the
+    host is base24's compile's: on session 74's H100 the compiles beside it made base24 ~90 s slower.
     """
     p = policy_preset(kp)
     cfg = pipeline.model_config(p, env)
@@ -649,6 +656,13 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
 
     base_epoch = []  # one compiled base epoch for base24 and its continuation
     ahead = {}  # stage -> (future of its compiled epoch, the arguments it was lowered from)
+    host_free = []
+
+    def free_host():  # once: the host's cores may now compile beside training
+        if not host_free:
+            host_free.append(True)
+            if on_host_free is not None:
+                on_host_free()
 
     def base_ep():
         if not base_epoch:
@@ -682,21 +696,26 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
             level_keys(jax.random.fold_in(k24, 0), kp))
         opt = _opt_init(params)
         todo = [n for n in ("training_rtc", "acnet") if not pipeline._ckpt(run_dir, n).exists()]
+        first = free_host
         if kp.compile_ahead and todo:
             # Training-time RTC's and ACNet's epochs compile on the host while base24 trains on the device,
-            # lowered from arrays shaped as base24's outputs (these initial ones: only their shapes are read)
-            pool = concurrent.futures.ThreadPoolExecutor(1)
+            # lowered from arrays shaped as base24's outputs (these initial ones: only their shapes are read;
+            # the epochs do not donate them)
             tr_a, fr_a = acnet_start(params)
             args = {"training_rtc": (trtc_ep, (params, opt, fz(stats))),
                     "acnet": (acnet_ep, (tr_a, _opt_init(tr_a), fz(stats, fr_a)))}
             keys = level_keys(k24, kp)
-            for n in todo:
-                make, a = args[n]
-                ahead[n] = (pool.submit(lambda m=make, a=a: m().lower(*a, ds, keys).compile()), a)
-            pool.shutdown(wait=False)
-            log(f"[policies] compiling the {' and '.join(todo)} epochs while base24 trains")
+
+            def first():  # after base24's first epoch: its compile had the host to itself
+                pool = concurrent.futures.ThreadPoolExecutor(1)
+                for n in todo:
+                    make, a = args[n]
+                    ahead[n] = (pool.submit(lambda m=make, a=a: m().lower(*a, ds, keys).compile()), a)
+                pool.shutdown(wait=False)
+                log(f"[policies] compiling the {' and '.join(todo)} epochs while base24 trains")
+                free_host()
         params, opt, h = _stacked_epochs("base", base_ep(), params, opt, fz(stats), ds, k24, tc.base_epochs, tc,
-                                         kp, log)
+                                         kp, log, after_first=first)
         pipeline.save_opt(run_dir, jax.device_get(_head(opt, L)), rc)  # before base24.ckpt, as pipeline.train_run
         return {"params": params}, h
 
@@ -704,6 +723,7 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print) ->
         return shard_leading(tree, padded(L))
 
     b24 = stacked(stage("base24", do_base24))
+    free_host()  # base24 resumed (or it had no epoch): nothing of it left to protect
 
     def do_base(ds, stats):
         params, _, h = _stacked_epochs("base+", base_ep(), b24["params"], stacked(pipeline.load_opt(run_dir, rc)),

@@ -75,10 +75,12 @@ def _acnet_loss(trainable, frozen, batch, key, *, cfg, acfg, fcfg, tcfg):
 
 
 def run_epochs(name: str, epoch_fn, trainable, opt_state, frozen, ds, key, epochs: int,
-               batch_size: int, log: Callable[[str], None] = print, steps_per_epoch: int | None = None):
+               batch_size: int, log: Callable[[str], None] = print, steps_per_epoch: int | None = None,
+               after_epoch: Callable[[int], None] | None = None):
     """Python loop over epochs only (each epoch is one compiled scan); prints rate and ETA.
 
     `steps_per_epoch` (for the rate) defaults to ds.size // batch_size; pass it when ds is stacked.
+    after_epoch(i) is called after epoch i (from 0) has finished and been logged.
     """
     steps_per_epoch = steps_per_epoch or ds.size // batch_size
     history, t0 = [], time.perf_counter()
@@ -92,6 +94,8 @@ def run_epochs(name: str, epoch_fn, trainable, opt_state, frozen, ds, key, epoch
         eta = (epochs - ep - 1) * steps_per_epoch / rate
         exe = f" (executable tokens {m['fm_exec']:.4f})" if "fm_exec" in m else ""  # ACNet: losses.acnet_loss
         log(f"[{name}] epoch {ep + 1}/{epochs}  loss {m['loss']:.4f}{exe}  {rate:.1f} steps/s  ETA {eta:.0f}s")
+        if after_epoch is not None:
+            after_epoch(ep)
     return trainable, opt_state, history
 
 

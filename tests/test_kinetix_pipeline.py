@@ -32,7 +32,9 @@ def test_stages_write_artifacts(piped):
     assert logs["data_did"] == {"experts": "resumed", "data": "collected", "policies": "trained"}
     assert logs["sweep_did"]["sweep"] == "evaluated"
     # the later policy stages' epochs were compiled while base24 trained, and fitted what base24 gave them
-    assert "[policies] compiling the training_rtc and acnet epochs while base24 trains" in logs["data"]
+    # ... from base24's first epoch on: its own compile had the host's cores to itself
+    i = logs["data"].index("[policies] compiling the training_rtc and acnet epochs while base24 trains")
+    assert logs["data"][i - 1].startswith("[base] epoch 1/") and logs["data"][i + 1].startswith("[base] epoch 2/")
     assert [ln for ln in logs["data"] if "not fit" in ln] == []
     for name in ("experts/gears.npz", "experts/grasp_easy.npz", "data.json", "base24.ckpt", "base24_opt.ckpt",
                  "base.ckpt", "training_rtc.ckpt", "acnet.ckpt",
@@ -122,8 +124,10 @@ def test_resumed_policies_hold_the_epoch24_base(piped):
 
     kp = piped["kp"]
     env = KinetixEnv(kp.levels[0], action_noise=kp.action_noise, max_steps=kp.max_steps)
+    freed = []
     run, _ = ks.train_policies(kp, env, lambda: pytest.fail("resumed policies asked for data"), piped["run"],
-                               jax.random.key(0), log=lambda s: None)
+                               jax.random.key(0), log=lambda s: None, on_host_free=lambda: freed.append(1))
+    assert freed == [1]  # once, base24 being resumed
     want = checkpoint.load(piped["run"] / "base24.ckpt")[0]["params"]
     got = run.scheme_params("naive_base24")["policy"]
     # the level axis is sharded over every device (2 CPU devices here: tests/conftest.py)
@@ -209,6 +213,9 @@ def test_level_group_reproduces_its_levels_and_merges(piped, tmp_path):
     assert any("7 cells of 1 levels (16 episodes, BID 16) in 6 calls of <= 1 delays; compiling 1 programs with 2 "
                "threads (1 started ahead)" in ln for ln in logs)
     assert not any("not fit" in ln for ln in logs)  # neither the sweep's programs nor the epochs
+    # both started once base24's first epoch had compiled and run, not beside its compile
+    i = logs.index("[sweep] compiling its first 1 programs while the policies train")
+    assert logs[i - 2].startswith("[base] epoch 1/") and "epochs while base24 trains" in logs[i - 1]
     assert json.loads((tmp_path / "out_g" / "stages.json").read_text())["sweep"]["programs_ahead"] == 1
     g = run_dir / "group_0"
     for name in ("data.json", "base.ckpt", "acnet.ckpt", "sweep.csv", "sweep_cells.jsonl"):
