@@ -696,24 +696,23 @@ def train_policies(kp: KinetixPreset, env, get_data, run_dir, key, log=print,
             level_keys(jax.random.fold_in(k24, 0), kp))
         opt = _opt_init(params)
         todo = [n for n in ("training_rtc", "acnet") if not pipeline._ckpt(run_dir, n).exists()]
-        first = free_host
-        if kp.compile_ahead and todo:
-            # Training-time RTC's and ACNet's epochs compile on the host while base24 trains on the device,
-            # lowered from arrays shaped as base24's outputs (these initial ones: only their shapes are read;
-            # the epochs do not donate them)
-            tr_a, fr_a = acnet_start(params)
-            args = {"training_rtc": (trtc_ep, (params, opt, fz(stats))),
-                    "acnet": (acnet_ep, (tr_a, _opt_init(tr_a), fz(stats, fr_a)))}
-            keys = level_keys(k24, kp)
+        init, init_opt = params, opt
 
-            def first():  # after base24's first epoch: its compile had the host to itself
-                pool = concurrent.futures.ThreadPoolExecutor(1)
+        def first():  # after base24's first epoch: its compile had the host to itself
+            if kp.compile_ahead and todo:
+                # Training-time RTC's and ACNet's epochs compile on the host while base24 trains on the device,
+                # lowered from arrays shaped as base24's outputs (its initial ones: only their shapes are read;
+                # the epochs do not donate them)
+                tr_a, fr_a = acnet_start(init)
+                args = {"training_rtc": (trtc_ep, (init, init_opt, fz(stats))),
+                        "acnet": (acnet_ep, (tr_a, _opt_init(tr_a), fz(stats, fr_a)))}
+                keys, pool = level_keys(k24, kp), concurrent.futures.ThreadPoolExecutor(1)
                 for n in todo:
                     make, a = args[n]
                     ahead[n] = (pool.submit(lambda m=make, a=a: m().lower(*a, ds, keys).compile()), a)
                 pool.shutdown(wait=False)
                 log(f"[policies] compiling the {' and '.join(todo)} epochs while base24 trains")
-                free_host()
+            free_host()
         params, opt, h = _stacked_epochs("base", base_ep(), params, opt, fz(stats), ds, k24, tc.base_epochs, tc,
                                          kp, log, after_first=first)
         pipeline.save_opt(run_dir, jax.device_get(_head(opt, L)), rc)  # before base24.ckpt, as pipeline.train_run
