@@ -67,8 +67,9 @@ def averages(h: dict) -> list[dict]:
 
 def averages_md(rows: list[dict], vs: str | None = None) -> str:
     what = f"gain over {vs}" if vs else "success"
+    fmt = "+.3f" if vs else ".3f"  # a sign for gains only: a success rate is never negative
     lines = [f"| Scheme ({what}, avg d > 0) | cells | mean | 2 x eval SE |", "|---|---|---|---|"]
-    lines += [f"| {r['scheme']} | {r['cells']} | {r['mean']:+.3f} | {2 * r['se']:.3f} |" for r in rows]
+    lines += [f"| {r['scheme']} | {r['cells']} | {r['mean']:{fmt}} | {2 * r['se']:.3f} |" for r in rows]
     return "\n".join(lines) + "\n"
 
 

@@ -56,6 +56,8 @@ def test_one_sweep_alone_gives_each_schemes_average_and_noise_bar(tmp_path):
     out = tmp_path / "g.md"
     compare_reruns.main([str(p), "--vs", "naive", "--out", str(out)])
     assert "| rtc | 2 | +0.300 | 0.071 |" in out.read_text() and "gain over naive" in out.read_text()
+    compare_reruns.main([str(p), "--out", str(out)])  # success rates: unsigned
+    assert "| naive | 2 | 0.400 | 0.050 |" in out.read_text() and "+" not in out.read_text()
 
 
 def test_a_sweep_with_one_e_per_cell_keeps_it(tmp_path):
