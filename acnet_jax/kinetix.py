@@ -30,7 +30,8 @@ on a fresh machine whose retrained policies have the same fingerprint), sweep_me
 sweep.csv when the sweep is complete.
 Outputs (--out): experts.csv, sweep.csv, table.md, success_vs_delay.png, success_vs_horizon.png (the full
 grid's e > max(1, d) cells, once some are complete), stages.json (each stage's, and the latest command's
-`startup` and `total` wall time).
+`startup` and `total` wall time; the sweep's `headline_at_s`: from the command's start to its last headline
+cell, when that command finished the headline).
 
 Budgets from throughput (`--preset probe` measures every rate below into stages.json; L = 12 levels):
   experts   T = L * ppo_seeds * ppo_steps / X_ppo                       (experts.env_steps_per_s)
@@ -577,8 +578,11 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                     left = max(1e-9, deadline_s - (time.perf_counter() - t_call))
                     budget = min(budget, left) if budget else left
                     log(f"[sweep] --deadline-s {deadline_s:.0f}: {left:.0f}s of it left for new cells")
+                t_sw = time.perf_counter()
                 rows, timing = kw.run_sweep(dataclasses.replace(kg, sweep_budget_s=budget), env, g_levels, run_obj,
                                             k_sweep, dict(done), on_cell, log, ahead)
+                # the time target, read off one number: the command's start to the whole headline
+                head_at = None if timing["headline_s"] is None else t_sw - t_start + timing["headline_s"]
                 bench = kw.env_only_rate(prog.result()) if prog else None
             if bench:
                 log(f"[sweep] env-only stepping: {bench['env_steps_per_s']:,.0f} env-steps/s "
@@ -594,7 +598,8 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
                         per_scheme=timing["per_scheme"], calls=timing["calls"], programs=timing["programs"],
                         program_times=timing["program_times"], programs_ahead=timing["programs_ahead"],
                         max_delay_batch=kg.max_delay_batch, fingerprint=fp, cells_resumed=n_before,
-                        cells_missing=len(timing["missing"]), budget_s=budget)
+                        cells_missing=len(timing["missing"]), budget_s=budget, headline_s=timing["headline_s"],
+                        headline_at_s=head_at)
             did["sweep"] = "evaluated" if complete else f"partial ({len(timing['missing'])} cells left)"
         write_sweep_outputs(kg, rows, pct, solve, out, missing)
         log(f"[sweep] wrote {out / 'sweep.csv'}, {out / 'table.md'}")

@@ -148,17 +148,24 @@ def episodes(kp: KinetixPreset, scheme: str) -> int:
     return kp.bid_eval_envs if scheme == "bid" else kp.eval_envs
 
 
-def work_items(kp: KinetixPreset) -> list[tuple[str, int, int]]:
-    """(scheme, e, d) cells in run order: the headline (e = max(1, d)) of every scheme, then the rest of the grid.
-
-    Sync is one item per e at d = 0 (its episode does not depend on d); its rows repeat over the grid's d.
-    """
+def _cells(kp: KinetixPreset) -> list[tuple[str, int, int]]:
+    """Every (scheme, e, d) cell, schemes in cost order. Sync is one cell per e at d = 0 (its episode does not
+    depend on d); its rows repeat over the grid's d."""
     grid = sweep_grid(kp)
     order = sorted(kp.schemes, key=lambda s: (COST_RANK.get(s, 99), kp.schemes.index(s)))
-    cells = [(s, e, d) for s in order for e, ds in grid.items() for d in ([0] if s == "sync" else ds)]
+    return [(s, e, d) for s in order for e, ds in grid.items() for d in ([0] if s == "sync" else ds)]
+
+
+def headline(kp: KinetixPreset) -> list[tuple[str, int, int]]:
+    """The cells of the paper's table, in run order: e = max(1, d), and sync at each of those e."""
     head_e = {max(1, d) for d in kp.delays}
-    headline = [c for c in cells if (c[1] in head_e if c[0] == "sync" else c[1] == max(1, c[2]))]
-    return headline + [c for c in cells if c not in headline]
+    return [c for c in _cells(kp) if (c[1] in head_e if c[0] == "sync" else c[1] == max(1, c[2]))]
+
+
+def work_items(kp: KinetixPreset) -> list[tuple[str, int, int]]:
+    """(scheme, e, d) cells in run order: the headline of every scheme, then the rest of the grid."""
+    head = headline(kp)
+    return head + [c for c in _cells(kp) if c not in head]
 
 
 def jobs(kp: KinetixPreset, cells) -> list[tuple[str, int, tuple[int, ...]]]:
@@ -360,7 +367,8 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
     i32 = jnp.int32
 
     timing = {"compile_s": 0.0, "run_s": 0.0, "env_steps": 0, "per_scheme": {}, "cells_done_before": len(done_cells),
-              "program_times": [], "programs_ahead": len(ahead.started) if ahead else 0}
+              "program_times": [], "programs_ahead": len(ahead.started) if ahead else 0, "headline_s": None}
+    head_left = set(headline(kp)) - set(done_cells)  # headline_s: when this call finished the last of them
     rows = [r for rs in done_cells.values() for r in rs]
     order = program_order(calls)
     timing["programs"], timing["calls"] = len(order), 0  # programs planned for the cells to do; calls run
@@ -423,6 +431,11 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
                 n_done += 1
                 if on_cell is not None:
                     on_cell(s, e, d, cell)
+                if (s, e, d) in head_left:
+                    head_left.discard((s, e, d))
+                    if not head_left:
+                        timing["headline_s"] = time.perf_counter() - t0
+                        log(f"[sweep] headline done: its {len(headline(kp))} cells by {timing['headline_s']:.0f}s")
     finally:
         programs.close()  # queued compiles no job will use are dropped
     timing["wall_s"] = time.perf_counter() - t0

@@ -87,6 +87,13 @@ def test_stages_json_rates(piped):
     # the wait ends after the program is ready (the compile thread hands it over under the GIL), and may begin
     # within microseconds of the sweep's start, so it can exceed ready_s by that hand-off (a race, not a bound)
     assert 0 <= pt["waited_s"] <= pt["ready_s"] + 0.5 and sw["compile_s"] >= pt["lower_s"] + pt["compile_s"]
+    # the tiny grid is its headline: done with the last cell, logged after it, timed from the sweep's start
+    # and from the command's (past the start-up, within the total)
+    log = piped["logs"]["sweep"]
+    i = next(i for i, ln in enumerate(log) if ln.startswith("[sweep] headline done: its 7 cells by"))
+    assert "(7/7," in log[i - 1] and not any("(7/7," in ln for ln in log[i:])
+    assert pt["ready_s"] < sw["headline_s"] <= sw["wall_s"]
+    assert st["startup"]["wall_s"] + sw["headline_s"] < sw["headline_at_s"] <= st["total"]["wall_s"]
 
 
 def test_expert_beats_random_and_flags(piped):

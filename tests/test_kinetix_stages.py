@@ -27,6 +27,7 @@ def test_work_items_run_the_headline_first_and_bid_last():
     items = kw.work_items(kp)
     head = [c for c in items if (c[1] in (1, 2) if c[0] == "sync" else c[1] == max(1, c[2]))]
     assert items[: len(head)] == head                        # e = max(1, d) first, for every scheme
+    assert kw.headline(kp) == head                           # what run_sweep's "headline done" waits for
     # naive before sync (sync is naive at d = 0: at e = 1 it reuses naive's d = 0 trace), BID last
     assert [c[0] for c in head] == ["naive"] * 3 + ["sync"] * 2 + ["acnet"] * 3 + ["bid"] * 3
     assert len(items) == len(set(items)) == 8 + 3 * 20  # sync: one per e (1..8); others: 8 + 7 + 5 (e, d) cells

@@ -30,6 +30,9 @@ def test_sweep_resumes_cell_by_cell(piped, tmp_path):
     n_cells = len(kw.work_items(kp))
     assert n_cells == 7  # sync e=1; naive, rtc, acnet at (e, d) = (1, 0), (1, 1)
     assert any(f"resuming: {n_cells} cells" in ln for ln in logs) and not any("compiling" in ln for ln in logs)
+    # the headline was finished before this call: no headline time of its own
+    assert not any("headline done" in ln for ln in logs)
+    assert json.loads((tmp_path / "out" / "stages.json").read_text())["sweep"]["headline_at_s"] is None
     assert read_csv(tmp_path / "out" / "sweep.csv") == read_csv(piped["out"] / "sweep.csv")
 
 
@@ -45,6 +48,7 @@ def test_sweep_cut_by_its_budget_writes_a_partial_table_then_resumes(piped, tmp_
     logs = []
     did = kinetix.run(kp, run_dir, tmp_path / "out", ["sweep"], log=logs.append)
     assert did["sweep"] == "partial (4 cells left)"
+    assert json.loads((tmp_path / "out" / "stages.json").read_text())["sweep"]["headline_s"] is None
     assert not (run_dir / "sweep.csv").exists()
     assert json.loads((run_dir / "sweep_meta.json").read_text())["complete"] is False
     table = (tmp_path / "out" / "table.md").read_text()
