@@ -226,3 +226,16 @@ def test_acnet_gap_variants_resume_and_pair_with_the_sweep(trained, swept):
             np.testing.assert_allclose(r["jerk"], ref[scheme, r["d"]]["jerk"], rtol=1e-6)
     table = acnet_gap.table_md(rows, PRESET.delays, tv["history"])
     assert all(v in table for v in acnet_gap.VARIANTS)
+
+
+def test_replan_probe_reproduces_the_sweeps_cell_at_its_e_and_skips_what_the_schedule_forbids(trained, swept):
+    """experiments/replan_probe.py varies e with the sweep's own keys, so at the preset's e it gives the sweep's
+    cell; pairs with d > e or d + e > H are never run."""
+    from experiments import replan_probe
+    env, run_dir, _ = trained
+    _, rows = swept
+    assert replan_probe.cells(8, [1, 4, 6], [0, 2, 3]) == [(1, 0), (4, 0), (4, 2), (4, 3), (6, 0), (6, 2)]
+    run = pipeline.load_run(PRESET, env, run_dir)
+    (got,) = replan_probe.probe(PRESET, env, run, ["naive"], [(PRESET.e, 2)], log=lambda m: None)
+    (want,) = [r for r in rows if r["scheme"] == "naive" and r["d"] == 2]
+    assert got == want
