@@ -105,6 +105,9 @@ class KinetixPreset:
     grid: str = _knob("full", "sweep")            # full: e in [max(1,d), H-d]; headline: e = max(1,d) only
     schemes: tuple[str, ...] = _knob(SCHEMES, "sweep")
     sweep_budget_s: float = _knob(480.0, None)    # no new sweep job starts after this (0 = none); resumable
+    # Schemes whose grid cells run right after the headline, in this order (then the rest by cost): which cells
+    # a budget-cut sweep reaches, not what any cell holds
+    grid_first: tuple[str, ...] = _knob((), None)
     env_bench_steps: int = _knob(256, None)       # env-only stepping for the throughput figure (0 = skip)
     compile_workers: int = _knob(8, None)         # sweep programs compiled ahead, in parallel
     # Compile on the host while the device trains: the sweep's first compile_workers programs from the policies'
@@ -140,6 +143,10 @@ class KinetixPreset:
         bad = [s for s in self.schemes if s not in schemes.SCHEMES]
         if bad or not self.schemes:
             raise ValueError(f"KinetixPreset.schemes: unknown {bad or self.schemes!r}; choose from {schemes.SCHEMES}")
+        bad = [s for s in self.grid_first if s not in self.schemes]
+        if bad or len(set(self.grid_first)) != len(self.grid_first):
+            raise ValueError(f"KinetixPreset.grid_first {self.grid_first!r}: " + (
+                f"{bad} not in schemes {self.schemes}" if bad else "repeats a scheme"))
         for d in self.delays:
             schedule.validate(self.horizon, max(1, d), d)
         ppo_config(self)  # PPO's own checks (minibatches divide the batch, at least one update)

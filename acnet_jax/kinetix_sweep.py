@@ -163,9 +163,13 @@ def headline(kp: KinetixPreset) -> list[tuple[str, int, int]]:
 
 
 def work_items(kp: KinetixPreset) -> list[tuple[str, int, int]]:
-    """(scheme, e, d) cells in run order: the headline of every scheme, then the rest of the grid."""
+    """(scheme, e, d) cells in run order: the headline of every scheme, then the grid of kp.grid_first's
+    schemes in that order, then the rest of the grid."""
     head = headline(kp)
-    return head + [c for c in _cells(kp) if c not in head]
+    in_head = set(head)
+    rest = [c for c in _cells(kp) if c not in in_head]
+    first = [c for s in kp.grid_first for c in rest if c[0] == s]
+    return head + first + [c for c in rest if c[0] not in kp.grid_first]
 
 
 def jobs(kp: KinetixPreset, cells) -> list[tuple[str, int, tuple[int, ...]]]:

@@ -63,7 +63,8 @@ def gap_md(g: dict, tasks: set, a: str, b: str, level_d: int | None = None) -> s
 
     head = "| d \\ e | " + " | ".join(map(str, es)) + " |"
     rule = "|---" * (len(es) + 1) + "|"
-    lines = [f"{a} minus {b}, success, mean over {len(tasks)} levels (2 x evaluation SE); rows d, columns e",
+    over = f"mean over {len(tasks)} levels" if len(tasks) > 1 else "one level"
+    lines = [f"{a} minus {b}, success, {over} (2 x evaluation SE); rows d, columns e",
              "", head, rule]
     lines += [f"| {d} | " + " | ".join(fmt(list(full[(d, e)].values())) if (d, e) in full else ""
                                        for e in es) + " |" for d in ds]

@@ -34,6 +34,25 @@ def test_work_items_run_the_headline_first_and_bid_last():
     assert ("sync", 5, 0) in items and ("naive", 6, 2) in items and ("naive", 7, 2) not in items
 
 
+def test_grid_first_moves_those_schemes_grid_cells_right_after_the_headline():
+    kp = kinetix.get_preset("tiny", ["schemes=bid,naive,sync,acnet", "delays=0,1,2", "grid=full"])
+    base = kw.work_items(kp)
+    kf = kinetix.get_preset("tiny", ["schemes=bid,naive,sync,acnet", "delays=0,1,2", "grid=full",
+                                     "grid_first=acnet,bid"])
+    items, head = kw.work_items(kf), kw.headline(kf)
+    assert sorted(items) == sorted(base) and items[: len(head)] == head == kw.headline(kp)
+    grid = items[len(head):]
+    n_acnet, n_bid = (sum(c[0] == s and c not in head for c in base) for s in ("acnet", "bid"))
+    assert {c[0] for c in grid[:n_acnet]} == {"acnet"} and {c[0] for c in grid[n_acnet:n_acnet + n_bid]} == {"bid"}
+    # the rest keep their cost order
+    assert grid[n_acnet + n_bid:] == [c for c in base[len(head):] if c[0] not in ("acnet", "bid")]
+    # not a sweep knob of any stage: runs made with and without it resume and merge as one
+    assert kf.stage_config("sweep") == kp.stage_config("sweep")
+    for bad, msg in (("grid_first=rtc", r"\['rtc'\] not in schemes"), ("grid_first=acnet,acnet", "repeats")):
+        with pytest.raises(ValueError, match=msg):
+            kinetix.get_preset("tiny", ["schemes=naive,acnet", bad])
+
+
 def test_jobs_batch_consecutive_cells_of_one_scheme_and_e():
     kp = kinetix.get_preset("tiny", ["schemes=acnet,sync,naive", "delays=0,1,2,3", "grid=full", "max_delay_batch=3"])
     items = kw.work_items(kp)
