@@ -87,6 +87,8 @@ def main(argv=None) -> None:
     ap.add_argument("--vs", default="naive", help="the scheme --gap subtracts (default naive)")
     ap.add_argument("--level-d", type=int, help="with --gap: each level's gap at this d, by e")
     args = ap.parse_args(argv)
+    if args.level_d is not None and not args.gap:
+        raise SystemExit(f"--level-d {args.level_d} needs --gap (it breaks a gap down by level)")
     try:
         rows = sweep.read_csv(args.csv)
     except ValueError as err:

@@ -46,3 +46,5 @@ def test_gap_names_a_scheme_the_sweep_lacks(tmp_path):
                              success=0.5, success_se=0.1, jerk=0.0, handoff_jump=0.0, mean_length=1.0)], p)
     with pytest.raises(SystemExit, match="'acnet' is not in"):
         grid_means.main([str(p), "--gap", "acnet"])
+    with pytest.raises(SystemExit, match="--level-d 1 needs --gap"):
+        grid_means.main([str(p), "--level-d", "1"])
