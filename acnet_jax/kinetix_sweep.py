@@ -156,20 +156,25 @@ def _cells(kp: KinetixPreset) -> list[tuple[str, int, int]]:
     return [(s, e, d) for s in order for e, ds in grid.items() for d in ([0] if s == "sync" else ds)]
 
 
+def _in_headline(kp: KinetixPreset, cell: tuple[str, int, int]) -> bool:
+    """A cell of the paper's table: e = max(1, d), and sync at each of those e."""
+    s, e, d = cell
+    return e in {max(1, d) for d in kp.delays} if s == "sync" else e == max(1, d)
+
+
 def headline(kp: KinetixPreset) -> list[tuple[str, int, int]]:
-    """The cells of the paper's table, in run order: e = max(1, d), and sync at each of those e."""
-    head_e = {max(1, d) for d in kp.delays}
-    return [c for c in _cells(kp) if (c[1] in head_e if c[0] == "sync" else c[1] == max(1, c[2]))]
+    """The cells of the paper's table, in run order."""
+    return [c for c in _cells(kp) if _in_headline(kp, c)]
 
 
 def work_items(kp: KinetixPreset) -> list[tuple[str, int, int]]:
     """(scheme, e, d) cells in run order: the headline of every scheme, then the grid of kp.grid_first's
     schemes in that order, then the rest of the grid."""
-    head = headline(kp)
-    in_head = set(head)
-    rest = [c for c in _cells(kp) if c not in in_head]
+    cells = _cells(kp)
+    rest = [c for c in cells if not _in_headline(kp, c)]
     first = [c for s in kp.grid_first for c in rest if c[0] == s]
-    return head + first + [c for c in rest if c[0] not in kp.grid_first]
+    return ([c for c in cells if _in_headline(kp, c)] + first
+            + [c for c in rest if c[0] not in kp.grid_first])
 
 
 def jobs(kp: KinetixPreset, cells) -> list[tuple[str, int, tuple[int, ...]]]:
@@ -372,7 +377,8 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
 
     timing = {"compile_s": 0.0, "run_s": 0.0, "env_steps": 0, "per_scheme": {}, "cells_done_before": len(done_cells),
               "program_times": [], "programs_ahead": len(ahead.started) if ahead else 0, "headline_s": None}
-    head_left = set(headline(kp)) - set(done_cells)  # headline_s: when this call finished the last of them
+    head = headline(kp)
+    head_left = set(head) - set(done_cells)  # headline_s: when this call finished the last of them
     rows = [r for rs in done_cells.values() for r in rs]
     order = program_order(calls)
     timing["programs"], timing["calls"] = len(order), 0  # programs planned for the cells to do; calls run
@@ -439,7 +445,7 @@ def run_sweep(kp: KinetixPreset, env, levels, run: pipeline.Run, key, done_cells
                     head_left.discard((s, e, d))
                     if not head_left:
                         timing["headline_s"] = time.perf_counter() - t0
-                        log(f"[sweep] headline done: its {len(headline(kp))} cells by {timing['headline_s']:.0f}s")
+                        log(f"[sweep] headline done: its {len(head)} cells by {timing['headline_s']:.0f}s")
     finally:
         programs.close()  # queued compiles no job will use are dropped
     timing["wall_s"] = time.perf_counter() - t0

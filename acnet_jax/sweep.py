@@ -42,6 +42,14 @@ def read_csv(path) -> list[dict]:
         return [{k: (v if k in strs else int(v) if k in ints else float(v)) for k, v in r.items()} for r in reader]
 
 
+def gains(cells: dict, vs: str) -> dict:
+    """{(scheme, task, ...): (success - vs's, its standard error)} for every scheme but vs, where vs has the
+    cell; cells: {(scheme, task, ...): (success, success_se)}, any key whose first field is the scheme.
+    The SE treats the two cells as independent: they share random keys, so it is an upper bound."""
+    return {k: (x - cells[(vs, *k[1:])][0], (se ** 2 + cells[(vs, *k[1:])][1] ** 2) ** 0.5)
+            for k, (x, se) in cells.items() if k[0] != vs and (vs, *k[1:]) in cells}
+
+
 def write_csv(rows, path) -> None:
     # 6 decimals, so that a table drawn from the csv (3 decimals) shows the exact rates' digits: 266/512 is
     # 0.519531 here and 0.520 in the table, where 4 decimals gave 0.5195 and 0.519

@@ -14,6 +14,7 @@ import argparse
 import math
 
 from acnet_jax import atomic_file, sweep
+from acnet_jax.sweep import gains  # each scheme's gain over vs per cell, with its SE
 
 
 def headline(path) -> dict:
@@ -28,13 +29,6 @@ def headline(path) -> dict:
         by.setdefault((r["scheme"], r["task"], r["d"]), []).append(r)
     return {k: (r["success"], r["success_se"]) for k, rs in by.items() for r in rs
             if len(rs) == 1 or r["e"] == max(1, k[2])}
-
-
-def gains(h: dict, vs: str) -> dict:
-    """{(scheme, task, d): (success - vs's, its standard error)} for every scheme but vs, where vs has the cell.
-    The SE treats the two cells as independent: they share random keys, so it is an upper bound."""
-    return {k: (x - h[(vs, *k[1:])][0], (se ** 2 + h[(vs, *k[1:])][1] ** 2) ** 0.5)
-            for k, (x, se) in h.items() if k[0] != vs and (vs, *k[1:]) in h}
 
 
 def compare(a: dict, b: dict) -> list[dict]:

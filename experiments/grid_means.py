@@ -38,14 +38,13 @@ def table_md(means: list[dict], n_levels: int) -> str:
 
 
 def gap(rows: list[dict], a: str, b: str) -> dict:
-    """{(d, e): {task: (success_a - success_b, its SE)}} over the cells both schemes hold on a level. The SE
-    treats the two cells as independent (they share random keys, so it is an upper bound)."""
-    cell = {(r["scheme"], r["task"], r["d"], r["e"]): r for r in rows}
+    """{(d, e): {task: (success_a - success_b, its SE)}} over the cells both schemes hold on a level
+    (sweep.gains on every (d, e); compare_reruns takes the headline's only)."""
+    cells = {(r["scheme"], r["task"], r["d"], r["e"]): (r["success"], r["success_se"]) for r in rows}
     out = collections.defaultdict(dict)
-    for (s, t, d, e), r in cell.items():
-        if s == a and (b, t, d, e) in cell:
-            o = cell[(b, t, d, e)]
-            out[(d, e)][t] = (r["success"] - o["success"], math.hypot(r["success_se"], o["success_se"]))
+    for (s, t, d, e), g in sweep.gains(cells, b).items():
+        if s == a:
+            out[(d, e)][t] = g
     return dict(out)
 
 
