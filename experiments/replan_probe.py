@@ -2,7 +2,7 @@
 trained run, to tell a delay effect from a relaunch-interval one: on Kinetix ACNet's headline dip at d = 1 is
 its e = 1 cell (`experiments/results/kinetix/acnet_by_e/`). The sweep's presets fix e; this varies it, with the
 sweep's own paired keys per d (`sweep.cell_keys`), and writes `sweep.csv` rows that
-`experiments/grid_means.py --gap A --vs naive` reads.
+`experiments/grid_means.py --gap A --vs naive` reads, and `success_vs_e.png` (success vs e, a panel per d).
 
     python experiments/replan_probe.py --preset testbed --run-dir runs/testbed \
         --schemes naive,rtc,training_rtc,acnet --es 1,2,3,4 --ds 0,1,2 --out DIR
@@ -17,7 +17,7 @@ import time
 
 import jax
 
-from acnet_jax import atomic_file, deploy, pipeline, presets, schedule, schemes, sweep
+from acnet_jax import atomic_file, deploy, pipeline, plots, presets, schedule, schemes, sweep
 
 
 def cells(horizon: int, es: list[int], ds: list[int]) -> list[tuple[int, int]]:
@@ -76,6 +76,8 @@ def main(argv=None) -> None:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     sweep.write_csv(rows, out / "sweep.csv")
+    plots.success_vs_horizon(rows, out / "success_vs_e.png",  # one panel per d with more than one e
+                             f"{p.benchmark}: success vs e (H={p.horizon}, {p.eval_envs} episodes/cell)")
     meta = {"command": "python experiments/replan_probe.py " + " ".join(sys.argv[1:] if argv is None else argv),
             "provenance": pipeline.provenance(), "wall_s": time.perf_counter() - t0, "eval_envs": p.eval_envs}
     atomic_file.write_text(out / "probe_meta.json", json.dumps(meta, indent=2))
