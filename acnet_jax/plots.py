@@ -1,5 +1,6 @@
 """Paper-style figures: success vs delay (and vs execution horizon over the full grid), jerk traces with
-delayed intervals and chunk switches, episode filmstrips and env-steps/s against batch size."""
+delayed intervals and chunk switches, episode filmstrips, env-steps/s against batch size, and a scheme's
+average across runs."""
 from __future__ import annotations
 
 import matplotlib
@@ -98,6 +99,38 @@ def throughput(env_only: dict[int, float], schemes: dict[str, tuple[int, float]]
     ax.set_xscale("log", base=2)
     ax.set_ylim(0, 1.1 * max([*env_only.values(), *(r for _, r in schemes.values())], default=1.0))
     _finish(fig, ax, "envs stepped at once (all levels)", "env-steps/s", title, 7, path)
+
+
+def across_runs(rows: list[dict], names: list[str], path, title: str, ylabel: str,
+                ref: dict[str, float] | None = None, ref_label: str = "paper", zero: bool = False) -> None:
+    """Rows of a spread table (experiments/compare_reruns.spread, one per scheme): each run's value as a dot
+    (a colour per run), their mean with +-1 SD across the runs as a black bar, and ref {scheme: value} as a
+    star, so the gap between runs and to the reference is seen at once; zero draws the y = 0 line (gains)."""
+    fig, ax = plt.subplots(figsize=(1.0 * len(rows) + 2.5, 3.8))
+    labelled = set()
+
+    def label(what):  # each legend entry once
+        return None if what in labelled or labelled.add(what) else what
+
+    for x, r in enumerate(rows):
+        for i, v in enumerate(r["runs"]):
+            if v is not None:
+                dx = 0.5 * (i / max(1, len(names) - 1) - 0.5)
+                ax.plot(x + dx, v, "o", ms=5, color=f"C{i}", label=label(names[i]))
+        ax.errorbar(x, r["mean"], yerr=r["sd"], color="k", marker="_", ms=18, capsize=4, lw=1.5,
+                    label=label("mean +- SD across runs"))
+        if ref and r["scheme"] in ref:
+            ax.plot(x, ref[r["scheme"]], "*", ms=11, color="tab:red", label=label(ref_label))
+    ax.set_xticks(range(len(rows)), [LABEL.get(r["scheme"], r["scheme"]) for r in rows], rotation=30, ha="right")
+    if zero:
+        ax.axhline(0, color="0.6", lw=0.8)
+    ax.set_xlim(-0.6, len(rows) - 0.4)
+    ax.legend(fontsize=7, ncol=2)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    _save(fig, path)
 
 
 def filmstrip(frames: list, titles: list[str], path, title: str, cols: int = 4) -> None:

@@ -3,17 +3,20 @@ the headline cells (`headline`) both hold: per scheme, the average success over 
 difference, and the difference that evaluation noise alone explains (2 x its standard error, from the cells'
 success_se). A difference well past that comes from training (experts, data, policies), not from the episodes.
 With --vs naive, each scheme's gain over naive (per cell) is compared instead: does the ranking survive a rerun?
-Given one sweep only, it lists each scheme's average (or gain) over d > 0 with its noise bar.
+Given one sweep only, it lists each scheme's average (or gain) over d > 0 with its noise bar. Given three or
+more (say, training runs of one protocol), it gives each scheme's spread across them (`spread`), and with
+--by-level each level's, over the runs that hold it.
 
     python experiments/compare_reruns.py A/sweep.csv B/sweep.csv --names s5 s15 [--vs naive] --out compare.md
     python experiments/compare_reruns.py A/sweep.csv --vs naive --out gains.md
+    python experiments/compare_reruns.py A/sweep.csv B/sweep.csv C/sweep.csv --names a b c --vs naive [--by-level]
 """
 from __future__ import annotations
 
 import argparse
 import math
 
-from acnet_jax import atomic_file, sweep
+from acnet_jax import atomic_file, plots, sweep
 from acnet_jax.sweep import gains  # each scheme's gain over vs per cell, with its SE
 
 
@@ -59,6 +62,52 @@ def averages(h: dict) -> list[dict]:
     return out
 
 
+def spread(runs: list[dict], by_level: bool = False) -> list[dict]:
+    """Each scheme's average over d > 0 across several runs. Over all tasks: the cells every run holds (a
+    scheme some run lacks is left out); by level: per (task, scheme), the runs that hold it (two at least),
+    over the cells they all hold. A row: every run's average (None where it lacks the task), their mean, the
+    standard deviation across the runs (n - 1), the evaluation-noise SE of one run's average (root mean square
+    over the runs), and the spread left after that noise, sqrt(max(0, sd^2 - se^2)): what training (experts,
+    data, policies) adds from run to run, as the runs' variance is training's plus the evaluation's."""
+    held: dict = {}
+    for i, h in enumerate(runs):
+        for k in h:
+            if k[2] > 0:
+                held.setdefault((k[1] if by_level else None, k[0]), {}).setdefault(i, set()).add(k)
+    out = []
+    for (task, s), by_run in held.items():
+        idx = sorted(by_run)
+        if len(idx) < (2 if by_level else len(runs)):
+            continue
+        keys = sorted(set.intersection(*(by_run[i] for i in idx)))
+        if not keys:
+            continue
+        n = len(keys)
+        means = {i: sum(runs[i][k][0] for k in keys) / n for i in idx}
+        ses = [math.sqrt(sum(runs[i][k][1] ** 2 for k in keys)) / n for i in idx]
+        m = sum(means.values()) / len(idx)
+        sd = math.sqrt(sum((x - m) ** 2 for x in means.values()) / (len(idx) - 1))
+        se = math.sqrt(sum(x ** 2 for x in ses) / len(ses))
+        out.append({"task": task, "scheme": s, "cells": n, "runs": [means.get(i) for i in range(len(runs))],
+                    "mean": m, "sd": sd, "se": se, "train_sd": math.sqrt(max(0.0, sd ** 2 - se ** 2))})
+    return sorted(out, key=lambda r: r["task"] or "") if by_level else out
+
+
+def spread_md(rows: list[dict], names, vs: str | None = None) -> str:
+    what = f"gain over {vs}" if vs else "success"
+    fmt = "+.3f" if vs else ".3f"
+    level = bool(rows) and rows[0]["task"] is not None
+    head = ["Level"] * level + [f"Scheme ({what}, avg d > 0)", "cells", *names,
+                                "mean", "SD across runs", "eval SE of a run", "training SD"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["task"]] * level + [r["scheme"], str(r["cells"])]
+        cells += ["" if x is None else f"{x:{fmt}}" for x in r["runs"]]
+        cells += [f"{r['mean']:{fmt}}", f"{r['sd']:.3f}", f"{r['se']:.3f}", f"{r['train_sd']:.3f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def averages_md(rows: list[dict], vs: str | None = None) -> str:
     what = f"gain over {vs}" if vs else "success"
     fmt = "+.3f" if vs else ".3f"  # a sign for gains only: a success rate is never negative
@@ -76,25 +125,70 @@ def table_md(rows: list[dict], names=("A", "B"), vs: str | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def paper_ref(vs: str | None) -> dict[str, float]:
+    """The Kinetix paper's Table I average over d > 0 per scheme, or each one's gain over vs."""
+    from acnet_jax.kinetix import PAPER  # a heavy import (jax, kinetix), so only when asked
+
+    avg = {s: v[-1] for s, v in PAPER.items()}
+    if vs is None:
+        return avg
+    if vs not in avg:
+        raise SystemExit(f"--paper: the paper's Table I has no {vs} row to take gains over")
+    return {s: a - avg[vs] for s, a in avg.items() if s != vs}
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("a"), ap.add_argument("b", nargs="?", help="without it: A's averages alone")
-    ap.add_argument("--names", nargs=2, default=("A", "B"))
+    ap.add_argument("runs", nargs="+", metavar="csv",
+                    help="one sweep.csv (its averages), two (their difference), three or more (the spread)")
+    ap.add_argument("--names", nargs="+", help="one name per csv (default A, B, ...)")
     ap.add_argument("--vs", help="compare each scheme's gain over this one (e.g. naive) instead of its success")
+    ap.add_argument("--by-level", action="store_true",
+                    help="the spread per level, over the runs that hold it (two csv files or more)")
+    ap.add_argument("--tasks", help="comma-separated: only these tasks (levels) count")
+    ap.add_argument("--plot", help="with three csv files or more: draw the spread to this PNG (plots.across_runs)")
+    ap.add_argument("--paper", action="store_true", help="mark the Kinetix paper's Table I average on --plot")
     ap.add_argument("--out", help="also write the table here")
     args = ap.parse_args(argv)
-    runs = [(p, headline(p)) for p in (args.a, args.b) if p]
-    if args.b and not {k[1] for k in runs[0][1]} & {k[1] for k in runs[1][1]}:
-        raise SystemExit(f"{args.a} and {args.b} share no task: nothing to compare")
+    names = args.names or [chr(65 + i) for i in range(len(args.runs))]
+    if len(names) != len(args.runs):
+        raise SystemExit(f"--names: {len(names)} names for {len(args.runs)} csv files")
+    if args.by_level and len(args.runs) < 2:
+        raise SystemExit("--by-level needs two csv files or more")
+    if args.plot and (args.by_level or len(args.runs) < 3):
+        raise SystemExit("--plot draws the spread over all tasks: three csv files or more, without --by-level")
+    if args.paper and not args.plot:
+        raise SystemExit("--paper marks the paper's numbers on --plot: give --plot too")
+    runs = [(p, headline(p)) for p in args.runs]
+    if args.tasks:
+        keep = set(args.tasks.split(","))
+        if absent := sorted(keep - {k[1] for _, h in runs for k in h}):
+            raise SystemExit(f"--tasks: {', '.join(absent)} in none of the csv files")
+        runs = [(p, {k: v for k, v in h.items() if k[1] in keep}) for p, h in runs]
+    tasks = [{k[1] for k in h} for _, h in runs]
+    if len(runs) > 1 and not args.by_level and not set.intersection(*tasks):
+        raise SystemExit(f"{' and '.join(args.runs)} share no task: nothing to compare")
+    if args.by_level and not any(len([t for t in tasks if x in t]) > 1 for x in set.union(*tasks)):
+        raise SystemExit(f"{' and '.join(args.runs)}: no task in two of them, nothing to compare")
     if args.vs:
         for path, h in runs:
             if args.vs not in {k[0] for k in h}:
                 raise SystemExit(f"--vs {args.vs}: {path} has no headline cell of that scheme")
         runs = [(p, gains(h, args.vs)) for p, h in runs]
-    if args.b:
-        md = table_md(compare(runs[0][1], runs[1][1]), args.names, args.vs)
+    cells = [h for _, h in runs]
+    if args.by_level or len(runs) > 2:
+        rows = spread(cells, args.by_level)
+        md = spread_md(rows, names, args.vs)
+        if args.plot:
+            what = f"gain over {args.vs}" if args.vs else "success"
+            shared = set.intersection(*({k[1] for k in h} for h in cells))  # the tasks spread() averages over
+            plots.across_runs(rows, names, args.plot, f"{what} across {len(runs)} runs, {len(shared)} tasks",
+                              f"{what}, avg over d > 0", paper_ref(args.vs) if args.paper else None,
+                              "paper (Table I)", zero=bool(args.vs))
+    elif len(runs) == 2:
+        md = table_md(compare(*cells), names, args.vs)
     else:
-        md = averages_md(averages(runs[0][1]), args.vs)
+        md = averages_md(averages(cells[0]), args.vs)
     print(md, end="")
     if args.out:
         atomic_file.write_text(args.out, md)

@@ -17,6 +17,10 @@ def _write(path, cells):
                         "success": succ, "success_se": se, "jerk": 0, "handoff_jump": 0, "mean_length": 1})
 
 
+def gains_of(path):
+    return compare_reruns.gains(compare_reruns.headline(path), "naive")
+
+
 def test_compare_uses_shared_headline_cells_only(tmp_path):
     a, b = tmp_path / "a.csv", tmp_path / "b.csv"
     _write(a, [("x", "naive", 0, 1, 0.9, 0.01), ("x", "naive", 1, 1, 0.8, 0.03), ("x", "naive", 2, 2, 0.6, 0.04),
@@ -80,3 +84,87 @@ def test_a_file_that_is_no_sweep_csv_is_named(tmp_path):
     bad.write_text("task,scheme,d\nx,naive,1\n")
     with pytest.raises(SystemExit, match="bad.csv: not a sweep.csv .*e, success, success_se"):
         compare_reruns.headline(bad)
+
+
+def test_spread_across_three_runs_over_the_cells_all_hold(tmp_path):
+    """Three runs: per scheme, each run's average over the cells every run holds, the SD across runs (n - 1),
+    one run's eval SE (rms over runs) and the spread left after it; a scheme one run lacks drops out."""
+    paths = [tmp_path / f"{n}.csv" for n in "abc"]
+    _write(paths[0], [("x", "naive", 1, 1, 0.5, 0.03), ("x", "naive", 2, 2, 0.3, 0.04),
+                      ("x", "rtc", 1, 1, 0.9, 0.01)])
+    _write(paths[1], [("x", "naive", 1, 1, 0.6, 0.03), ("x", "naive", 2, 2, 0.4, 0.04)])  # no rtc
+    _write(paths[2], [("x", "naive", 1, 1, 0.9, 0.03), ("x", "naive", 2, 2, 0.5, 0.04),
+                      ("x", "naive", 3, 3, 0.1, 0.01),  # d = 3 and task y: not in every run
+                      ("y", "naive", 1, 1, 0.2, 0.01)])
+    (row,) = compare_reruns.spread([compare_reruns.headline(p) for p in paths])
+    assert row["scheme"] == "naive" and row["cells"] == 2 and row["task"] is None
+    assert row["runs"] == pytest.approx([0.4, 0.5, 0.7]) and row["mean"] == pytest.approx(1.6 / 3)
+    sd = math.sqrt(sum((x - 1.6 / 3) ** 2 for x in (0.4, 0.5, 0.7)) / 2)
+    se = math.sqrt(0.03**2 + 0.04**2) / 2  # the same in every run, so also their rms
+    assert row["sd"] == pytest.approx(sd) and row["se"] == pytest.approx(se)
+    assert row["train_sd"] == pytest.approx(math.sqrt(sd**2 - se**2))
+    out = tmp_path / "s.md"
+    compare_reruns.main([*map(str, paths), "--names", "r1", "r2", "r3", "--out", str(out)])
+    assert f"| naive | 2 | 0.400 | 0.500 | 0.700 | 0.533 | {sd:.3f} | {se:.3f} |" in out.read_text()
+
+
+def test_spread_by_level_takes_the_runs_that_hold_each_level(tmp_path):
+    """--by-level: a level two runs hold gets a row over those two; one only a single run holds gets none;
+    runs that agree to the last digit leave no training spread (clamped at 0, not imaginary)."""
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    _write(a, [("x", "naive", 1, 1, 0.5, 0.03), ("x", "rtc", 1, 1, 0.7, 0.03), ("z", "naive", 1, 1, 0.1, 0.01)])
+    _write(b, [("x", "naive", 1, 1, 0.5, 0.02), ("x", "rtc", 1, 1, 0.9, 0.03), ("y", "naive", 1, 1, 0.2, 0.01)])
+    rows = compare_reruns.spread([gains_of(a), gains_of(b)], by_level=True)
+    assert [(r["task"], r["scheme"]) for r in rows] == [("x", "rtc")]
+    assert rows[0]["runs"] == pytest.approx([0.2, 0.4]) and rows[0]["sd"] == pytest.approx(math.sqrt(0.02))
+    rows = compare_reruns.spread([compare_reruns.headline(a), compare_reruns.headline(b)], by_level=True)
+    naive_x = next(r for r in rows if r["scheme"] == "naive")
+    assert naive_x["task"] == "x" and naive_x["sd"] == 0 and naive_x["train_sd"] == 0
+    out = tmp_path / "l.md"
+    compare_reruns.main([str(a), str(b), "--vs", "naive", "--by-level", "--out", str(out)])
+    assert out.read_text().splitlines()[2].startswith("| x | rtc | 1 | +0.200 | +0.400 | +0.300 |")
+
+
+def test_spread_arguments_are_checked(tmp_path):
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    _write(a, [("x", "naive", 1, 1, 0.8, 0.03)])
+    _write(b, [("y", "naive", 1, 1, 0.8, 0.03)])
+    with pytest.raises(SystemExit, match="--names: 1 names for 2 csv files"):
+        compare_reruns.main([str(a), str(b), "--names", "only"])
+    with pytest.raises(SystemExit, match="--by-level needs two csv files"):
+        compare_reruns.main([str(a), "--by-level"])
+    with pytest.raises(SystemExit, match="no task in two of them"):
+        compare_reruns.main([str(a), str(b), "--by-level"])
+    with pytest.raises(SystemExit, match="share no task"):
+        compare_reruns.main([str(a), str(b), str(a)])
+
+
+def test_tasks_keeps_only_the_named_tasks(tmp_path):
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    _write(a, [("x", "naive", 1, 1, 0.8, 0.03), ("y", "naive", 1, 1, 0.2, 0.01)])
+    _write(b, [("x", "naive", 1, 1, 0.6, 0.03), ("y", "naive", 1, 1, 0.2, 0.01)])
+    out = tmp_path / "t.md"
+    compare_reruns.main([str(a), str(b), "--tasks", "x", "--out", str(out)])
+    assert "| naive | 1 | 0.800 | 0.600 | -0.200 |" in out.read_text()
+    with pytest.raises(SystemExit, match="--tasks: w, z in none of the csv files"):
+        compare_reruns.main([str(a), str(b), "--tasks", "x,z,w"])
+
+
+def test_plot_and_paper(tmp_path):
+    """--plot draws the spread of three runs or more; --paper marks Table I (REFERENCE §5): ACNet .79 and
+    naive .61, so a gain of +.18."""
+    paths = [tmp_path / f"{n}.csv" for n in "abc"]
+    for p, g in zip(paths, (0.1, 0.2, 0.3)):
+        _write(p, [("x", "naive", 1, 1, 0.5, 0.03), ("x", "acnet", 1, 1, 0.5 + g, 0.03)])
+    png = tmp_path / "s.png"
+    compare_reruns.main([*map(str, paths), "--vs", "naive", "--plot", str(png), "--paper"])
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    ref = compare_reruns.paper_ref("naive")
+    assert ref["acnet"] == pytest.approx(0.18) and ref["training_rtc"] == pytest.approx(0.19)
+    assert compare_reruns.paper_ref(None)["naive"] == pytest.approx(0.61)
+    with pytest.raises(SystemExit, match="Table I has no bid row"):
+        compare_reruns.paper_ref("bid")
+    with pytest.raises(SystemExit, match="--plot draws the spread over all tasks"):
+        compare_reruns.main([*map(str, paths[:2]), "--plot", str(png)])
+    with pytest.raises(SystemExit, match="give --plot too"):
+        compare_reruns.main([*map(str, paths), "--paper"])

@@ -60,3 +60,23 @@ def test_throughput_draws_the_env_only_line_and_the_scheme_points(tmp_path):
     assert img.shape[2] in (3, 4) and img[..., :3].std() > 0.05
     plots.throughput({}, {"rtc": (1024, 1e5)}, tmp_path / "only_schemes.png", "t")  # a --sizes 0 run
     assert (tmp_path / "only_schemes.png").stat().st_size > 0
+
+
+def test_across_runs_draws_every_runs_value_once_in_the_legend(tmp_path, monkeypatch):
+    """A dot per run value (a run lacking a scheme draws none), a mean +- SD bar per scheme, a star where the
+    reference has the scheme, and each legend entry once."""
+    rows = [{"scheme": "rtc", "runs": [0.05, 0.07, None], "mean": 0.06, "sd": 0.014},
+            {"scheme": "acnet", "runs": [0.03, 0.02, 0.04], "mean": 0.03, "sd": 0.01}]
+    drawn = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: drawn.append(fig))
+    plots.across_runs(rows, ["a", "b", "c"], tmp_path / "r.png", "t", "gain", ref={"acnet": 0.18}, zero=True)
+    (ax,) = drawn[0].axes
+    dots = [ln for ln in ax.lines if ln.get_marker() == "o"]
+    assert sorted(float(ln.get_ydata()[0]) for ln in dots) == sorted([0.05, 0.07, 0.03, 0.02, 0.04])
+    stars = [ln for ln in ax.lines if ln.get_marker() == "*"]
+    assert [(float(s.get_xdata()[0]), float(s.get_ydata()[0])) for s in stars] == [(1.0, 0.18)]
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert sorted(legend) == sorted(["a", "b", "c", "mean +- SD across runs", "paper"])  # each once
+    monkeypatch.undo()  # and drawn for real
+    plots.across_runs(rows, ["a", "b", "c"], tmp_path / "r.png", "t", "gain")
+    assert mpimg.imread(tmp_path / "r.png")[..., :3].std() > 0.05
