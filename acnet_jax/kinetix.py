@@ -80,6 +80,7 @@ import jax
 import numpy as np
 
 from acnet_jax import atomic_file, checkpoint, pipeline, plots, sweep
+from acnet_jax import kinetix_policies as kpol
 from acnet_jax import kinetix_stages as ks
 from acnet_jax import kinetix_sweep as kw
 from acnet_jax.kinetix_stages import STAGES, KinetixPreset
@@ -467,7 +468,7 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
     def get_data():
         if "data" not in memo:
             t = time.perf_counter()
-            ds, stats, report = ks.collect_data(kg, env, g_levels, group_experts()[0], k_data, log)
+            ds, stats, report = kpol.collect_data(kg, env, g_levels, group_experts()[0], k_data, log)
             memo["data"] = (ds, stats, report)
             if data_path.exists():
                 old = _check_json_config(data_path, kg.stage_config("data"))["report"]
@@ -501,13 +502,13 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
         started = []  # the Programs, once train_policies frees the host (after base24's first epoch)
 
         def start_sweep():  # the sweep's first programs compile on the host while the policies train
-            started.append(kw.compile_ahead(kg, env, g_levels, ks.abstract_run(kg, env, get_data()[1]), k_sweep))
+            started.append(kw.compile_ahead(kg, env, g_levels, kpol.abstract_run(kg, env, get_data()[1]), k_sweep))
             log(f"[sweep] compiling its first {len(started[0].started)} programs while the policies train")
 
         early = (missing and "sweep" in stages and kg.compile_ahead
                  and not _artifacts(run_dir, "sweep", kp)[1].exists())
         try:
-            run_obj, info = ks.train_policies(kg, env, get_data, gdir, k_pol, log,
+            run_obj, info = kpol.train_policies(kg, env, get_data, gdir, k_pol, log,
                                               on_host_free=start_sweep if early else None)
         except BaseException:
             for a in started:
@@ -519,7 +520,7 @@ def run(kp: KinetixPreset, run_dir, out_dir, stages, force: bool = False, log=pr
             steps = {n: v["steps_per_level"] for n, v in info.items() if "steps_per_level" in v}
             book.record("policies", time.perf_counter() - t, stage_s={n: v["seconds"] for n, v in info.items()},
                         epoch_s={n: v["history"]["epoch_s"] for n, v in info.items() if "steps_per_level" in v},
-                        steps_per_level_per_epoch=steps, params=ks.param_report(run_obj),
+                        steps_per_level_per_epoch=steps, params=kpol.param_report(run_obj),
                         fingerprint=fp)
         did["policies"] = "trained" if missing else "resumed"
 

@@ -252,7 +252,7 @@ class Programs:
     holds the GIL, so parallel lowerings only delay each other) and compiled by up to kp.compile_workers threads
     ahead of the jobs that run them.
 
-    Built from a Run of ShapeDtypeStructs (kinetix_stages.abstract_run), it can start before the policies exist:
+    Built from a Run of ShapeDtypeStructs (kinetix_policies.abstract_run), it can start before the policies exist:
     `kinetix.run` starts the first programs while the policies train and passes it to run_sweep (`ahead`),
     which takes its programs once `misfit` finds the trained Run has their shapes, dtypes and shardings.
     """
@@ -338,7 +338,7 @@ def program_order(calls: list[Call]) -> list[tuple[int, int, int]]:
 
 def compile_ahead(kp: KinetixPreset, env, levels, run: pipeline.Run, key) -> Programs:
     """Programs for a sweep with no cell done yet, its first compile_workers programs already queued: pass it
-    to run_sweep as `ahead`. run may be kinetix_stages.abstract_run (the policies still to be trained)."""
+    to run_sweep as `ahead`. run may be kinetix_policies.abstract_run (the policies still to be trained)."""
     programs = Programs(kp, env, levels, run, key)
     order = program_order(plan_calls(kp, work_items(kp)))
     if order:

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from acnet_jax import checkpoint, kinetix, pipeline, sweep
+from acnet_jax import kinetix_policies as kpol
 from acnet_jax import kinetix_stages as ks
 from acnet_jax import kinetix_sweep as kw
 from tests.kinetix_run import LEVELS, mtimes, read_csv
@@ -132,7 +133,7 @@ def test_resumed_policies_hold_the_epoch24_base(piped):
     kp = piped["kp"]
     env = KinetixEnv(kp.levels[0], action_noise=kp.action_noise, max_steps=kp.max_steps)
     freed = []
-    run, _ = ks.train_policies(kp, env, lambda: pytest.fail("resumed policies asked for data"), piped["run"],
+    run, _ = kpol.train_policies(kp, env, lambda: pytest.fail("resumed policies asked for data"), piped["run"],
                                jax.random.key(0), log=lambda s: None, on_host_free=lambda: freed.append(1))
     assert freed == [1]  # once, base24 being resumed
     want = checkpoint.load(piped["run"] / "base24.ckpt")[0]["params"]

@@ -1,8 +1,9 @@
-"""The Kinetix benchmark's pieces that need no pipeline run (acnet_jax.kinetix_stages, acnet_jax.kinetix_sweep,
-acnet_jax.kinetix presets and CLI parsing): the sweep's work items, jobs and call plans, chunk targets, per-level
-keys, the experts' files, the substitute choice, levels under vmap. Seconds each on 2 cores (the one jitted
-Kinetix reset, test_with_level_under_vmap, the longest), so under `pytest -n 2 --dist loadfile` they run on the
-worker beside the pipeline file (tests/test_kinetix_pipeline.py) instead of after its run.
+"""The Kinetix benchmark's pieces that need no pipeline run (acnet_jax.kinetix_stages, kinetix_policies,
+kinetix_sweep, the acnet_jax.kinetix presets and CLI parsing): the sweep's work items, jobs and call plans,
+chunk targets, per-level keys, the experts' files, the substitute choice, levels under vmap. Seconds each on 2
+cores (the one jitted Kinetix reset, test_with_level_under_vmap, the longest), so under `pytest -n 2 --dist
+loadfile` they run on the worker beside the pipeline file (tests/test_kinetix_pipeline.py) instead of after
+its run.
 """
 import dataclasses
 import pathlib
@@ -16,6 +17,7 @@ import numpy as np
 import pytest
 
 from acnet_jax import checkpoint, data, kinetix, schemes
+from acnet_jax import kinetix_policies as kpol
 from acnet_jax import kinetix_stages as ks
 from acnet_jax import kinetix_sweep as kw
 from envs.kinetix import KinetixEnv, stack_levels
@@ -93,7 +95,7 @@ def test_chunk_targets_match_from_episodes():
     T, H = 7, 3
     act = jnp.arange(T, dtype=jnp.float32)[:, None, None] + jnp.array([0.0, 100.0])[None, :, None]  # (T, E=2, 1)
     done = jnp.zeros((T, 2), bool).at[2, 0].set(True).at[5, 0].set(True)  # env 0: episodes 0-2, 3-5, 6-
-    chunks, mask = ks._chunk_targets(act, done, H)
+    chunks, mask = kpol._chunk_targets(act, done, H)
     assert chunks.shape == (T, 2, H, 1) and mask.shape == (T, 2, H)
     c, m = np.asarray(chunks[:, 0, :, 0]), np.asarray(mask[:, 0])
     np.testing.assert_array_equal(c[1], [1, 2, 2])      # crosses the end at step 2: padded with the last action
@@ -244,14 +246,14 @@ def test_each_scheme_indexes_its_own_branches_in_both_switches():
 
 
 def test_programs_compiled_ahead_check_the_policies_they_are_given():
-    """kinetix_sweep.Programs lowered from kinetix_stages.abstract_run (shapes only, before training) takes a Run
+    """kinetix_sweep.Programs lowered from kinetix_policies.abstract_run (shapes only, before training) takes a Run
     of real arrays of those shapes, dtypes and shardings, and names what differs otherwise (nothing compiles)."""
     kp = kinetix.get_preset("tiny")
     envs = [KinetixEnv(lv, max_steps=kp.max_steps) for lv in LEVELS]
     levels = ks.shard_leading(stack_levels(envs), ks.padded(len(LEVELS)))
     od, ad = envs[0].obs_dim, envs[0].action_dim
     stats = data.NormStats(*(jnp.zeros((len(LEVELS), n)) for n in (od, od, ad, ad)))
-    arun = ks.abstract_run(kp, envs[0], stats)
+    arun = kpol.abstract_run(kp, envs[0], stats)
     assert ks.padded(len(LEVELS)) == 2 and arun.stats.obs_min.shape == (2, od)
     programs = kw.Programs(kp, envs[0], levels, arun, jax.random.key(0))
     assert programs.started == []
