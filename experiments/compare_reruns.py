@@ -127,7 +127,7 @@ def table_md(rows: list[dict], names=("A", "B"), vs: str | None = None) -> str:
 
 def paper_ref(vs: str | None) -> dict[str, float]:
     """The Kinetix paper's Table I average over d > 0 per scheme, or each one's gain over vs."""
-    from acnet_jax.kinetix import PAPER  # a heavy import (jax, kinetix), so only when asked
+    from acnet_jax.kinetix_tables import PAPER  # a heavy import (jax, kinetix), so only when asked
 
     avg = {s: v[-1] for s, v in PAPER.items()}
     if vs is None:

@@ -20,7 +20,7 @@ import jax
 import numpy as np
 import pytest
 
-from acnet_jax import checkpoint, kinetix, pipeline, sweep
+from acnet_jax import checkpoint, kinetix, kinetix_tables, pipeline, sweep
 from acnet_jax import kinetix_policies as kpol
 from acnet_jax import kinetix_stages as ks
 from acnet_jax import kinetix_sweep as kw
@@ -260,7 +260,7 @@ def test_level_group_reproduces_its_levels_and_merges(piped, tmp_path):
     merged = tmp_path / "merged"
     full = kinetix.get_preset("tiny")
     assert [r["level"] for r in read_csv(tmp_path / "out_g" / "experts.csv")] == ["gears"]
-    assert kinetix.merge(full, [tmp_path / "out_g", _group_out(piped, tmp_path, "grasp_easy")], merged) == []
+    assert kinetix_tables.merge(full, [tmp_path / "out_g", _group_out(piped, tmp_path, "grasp_easy")], merged) == []
     assert read_csv(merged / "experts.csv") == read_csv(piped["out"] / "experts.csv")  # each group's own level's row
     m = read_csv(merged / "sweep.csv")
     assert [r for r in m if r["task"] == "grasp_easy"] == [r for r in read_csv(piped["out"] / "sweep.csv")
@@ -274,7 +274,7 @@ def test_merge_checks_its_groups(piped, tmp_path):
     full = kinetix.get_preset("tiny")
     gears = _group_out(piped, tmp_path, "gears")
     # one group alone: every cell lacks grasp_easy, so the table has no level means and says so
-    missing = kinetix.merge(full, [gears], tmp_path / "m1")
+    missing = kinetix_tables.merge(full, [gears], tmp_path / "m1")
     assert len(missing) == len(kw.work_items(full))
     table = (tmp_path / "m1" / "table.md").read_text()
     assert "**Incomplete sweep**: 7 cells" in table and "| Naive Async" not in table
@@ -296,29 +296,29 @@ def test_merge_checks_its_groups(piped, tmp_path):
     # groups swept with other schemes merge: a scheme the merge adds is missing (cells, not a table row),
     # one it drops is left out of the csv
     more = kinetix.get_preset("tiny", ["schemes=sync,naive,rtc,acnet,naive_base24"])
-    missing = kinetix.merge(more, [gears, grasp], tmp_path / "m7")
+    missing = kinetix_tables.merge(more, [gears, grasp], tmp_path / "m7")
     assert sorted(missing) == [("naive_base24", 1, 0), ("naive_base24", 1, 1)]
     table = (tmp_path / "m7" / "table.md").read_text()
     assert "**Incomplete sweep**: 2 cells" in table and "naive_base24 d=1" in table and "| ACNet |" in table
     assert "| Naive (base24)" not in table
     fewer = kinetix.get_preset("tiny", ["schemes=sync,naive"])
-    assert kinetix.merge(fewer, [gears, grasp], tmp_path / "m8") == []
+    assert kinetix_tables.merge(fewer, [gears, grasp], tmp_path / "m8") == []
     assert {r["scheme"] for r in read_csv(tmp_path / "m8" / "sweep.csv")} == {"sync", "naive"}
     with pytest.raises(ValueError, match="two groups"):
-        kinetix.merge(full, [gears, gears], tmp_path / "m2")
+        kinetix_tables.merge(full, [gears, gears], tmp_path / "m2")
     # DIR:levels takes only those levels from a group: a part of a group rerun joins the rest of the old group
     both = tmp_path / "both"
     shutil.copytree(piped["out"], both)  # one group holding both levels
-    assert kinetix.merge(full, [f"{both}:gears", grasp], tmp_path / "m9") == []
-    assert kinetix.merge(full, [gears, grasp], tmp_path / "m12") == []
+    assert kinetix_tables.merge(full, [f"{both}:gears", grasp], tmp_path / "m9") == []
+    assert kinetix_tables.merge(full, [gears, grasp], tmp_path / "m12") == []
     for name in ("sweep.csv", "table.md", "experts.csv"):
         assert (tmp_path / "m9" / name).read_text() == (tmp_path / "m12" / name).read_text()
     with pytest.raises(ValueError, match="two groups"):
-        kinetix.merge(full, [f"{both}:gears,grasp_easy", grasp], tmp_path / "m10")
+        kinetix_tables.merge(full, [f"{both}:gears,grasp_easy", grasp], tmp_path / "m10")
     with pytest.raises(ValueError, match=r"level\(s\) \['chain_lander'\]"):
-        kinetix.merge(full, [f"{gears}:gears,chain_lander", grasp], tmp_path / "m11")
+        kinetix_tables.merge(full, [f"{gears}:gears,chain_lander", grasp], tmp_path / "m11")
     with pytest.raises(ValueError, match="eval_envs"):
-        kinetix.merge(kinetix.get_preset("tiny", ["eval_envs=32"]), [gears], tmp_path / "m3")
+        kinetix_tables.merge(kinetix.get_preset("tiny", ["eval_envs=32"]), [gears], tmp_path / "m3")
     # a level whose expert search tried other PPO knobs (more seeds and steps, another rollout shape and
     # entropy bonus) merges; its experts.csv row keeps its own search. gears' experts.csv is made one from
     # before its search columns but `seeds`: its group's knobs fill them
@@ -337,7 +337,7 @@ def test_merge_checks_its_groups(piped, tmp_path):
     later = ("ppo_steps", "ppo_envs", "ppo_rollout", "ppo_ent_coef")
     _write_csv(gears / "experts.csv", [{k: v for k, v in r.items() if k not in later}
                                        for r in read_csv(gears / "experts.csv")])
-    assert kinetix.merge(full, [gears, grasp], tmp_path / "m13") == []
+    assert kinetix_tables.merge(full, [gears, grasp], tmp_path / "m13") == []
     merged = {r["level"]: r for r in read_csv(tmp_path / "m13" / "experts.csv")}
     assert [list(r) for r in merged.values()] == [list(ks.EXPERTS_CSV)] * 2  # every column, in order
     want = {"grasp_easy": [str(v) for v in search.values()],
@@ -348,16 +348,16 @@ def test_merge_checks_its_groups(piped, tmp_path):
     # a group swept without a scheme has no trainable % for it: the other group's stands; a differing % fails
     del meta["pct"]["acnet"]
     (grasp / "sweep_meta.json").write_text(json.dumps(meta))
-    assert kinetix.merge(full, [grasp, gears], tmp_path / "m14") == []
+    assert kinetix_tables.merge(full, [grasp, gears], tmp_path / "m14") == []
     assert (tmp_path / "m14" / "table.md").read_text() == (tmp_path / "m12" / "table.md").read_text()
     meta["pct"]["rtc"] = 50.0
     (grasp / "sweep_meta.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="trainable %"):
-        kinetix.merge(full, [gears, grasp], tmp_path / "m15")
+        kinetix_tables.merge(full, [gears, grasp], tmp_path / "m15")
     with pytest.raises(ValueError, match="'gears', not one of"):
-        kinetix.merge(kinetix.get_preset("tiny", ["levels=grasp_easy"]), [gears], tmp_path / "m4")
+        kinetix_tables.merge(kinetix.get_preset("tiny", ["levels=grasp_easy"]), [gears], tmp_path / "m4")
     with pytest.raises(FileNotFoundError, match="sweep_meta"):
-        kinetix.merge(full, [tmp_path], tmp_path / "m5")
+        kinetix_tables.merge(full, [tmp_path], tmp_path / "m5")
     with pytest.raises(ValueError, match="subset"):
         kinetix.get_preset("tiny", ["subset=chain_lander"])
 
@@ -377,10 +377,10 @@ def test_merge_of_one_output_renders_its_table_digit_for_digit(piped, tmp_path):
     solve = {r["level"]: float(r["best_solve"]) for r in read_csv(piped["out"] / "experts.csv")}
     run_out = tmp_path / "run_out"
     run_out.mkdir()
-    kinetix.write_sweep_outputs(kp, rows, meta["pct"], solve, run_out, plot=False)
+    kinetix_tables.write_sweep_outputs(kp, rows, meta["pct"], solve, run_out, plot=False)
     shutil.copy(piped["out"] / "sweep_meta.json", run_out)
     shutil.copy(piped["out"] / "experts.csv", run_out)
-    assert kinetix.merge(kp, [run_out], tmp_path / "merged") == []
+    assert kinetix_tables.merge(kp, [run_out], tmp_path / "merged") == []
     table = (run_out / "table.md").read_text()
     assert (tmp_path / "merged" / "table.md").read_text() == table
     naive = [ln for ln in table.splitlines() if ln.startswith("| Naive Async")][0]

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from acnet_jax import checkpoint, data, kinetix, schemes
+from acnet_jax import checkpoint, data, kinetix, kinetix_tables, schemes
 from acnet_jax import kinetix_policies as kpol
 from acnet_jax import kinetix_stages as ks
 from acnet_jax import kinetix_sweep as kw
@@ -283,10 +283,10 @@ def test_merge_entry_names_a_dir_and_maybe_its_levels(tmp_path):
     """--merge DIR:a,b: the levels after the last ':'; a path that exists (':' in its name) stays whole."""
     colon = tmp_path / "g:0"
     colon.mkdir()
-    assert kinetix._group_arg(f"{tmp_path}/g0:gears,grasp_easy") == (tmp_path / "g0", ("gears", "grasp_easy"))
-    assert kinetix._group_arg(tmp_path / "g0") == (tmp_path / "g0", None)
-    assert kinetix._group_arg(str(colon)) == (colon, None)
-    assert kinetix._group_arg(f"{tmp_path}/g:1/out") == (tmp_path / "g:1" / "out", None)  # no levels after ':'
+    assert kinetix_tables._group_arg(f"{tmp_path}/g0:gears,grasp_easy") == (tmp_path / "g0", ("gears", "grasp_easy"))
+    assert kinetix_tables._group_arg(tmp_path / "g0") == (tmp_path / "g0", None)
+    assert kinetix_tables._group_arg(str(colon)) == (colon, None)
+    assert kinetix_tables._group_arg(f"{tmp_path}/g:1/out") == (tmp_path / "g:1" / "out", None)  # no levels after ':'
 
 
 def test_kinetix_modules_import_without_the_testbed_wheels():
