@@ -110,7 +110,10 @@ def across_runs(rows: list[dict], names: list[str], path, title: str, ylabel: st
     labelled = set()
 
     def label(what):  # each legend entry once
-        return None if what in labelled or labelled.add(what) else what
+        if what in labelled:
+            return None
+        labelled.add(what)
+        return what
 
     for x, r in enumerate(rows):
         for i, v in enumerate(r["runs"]):

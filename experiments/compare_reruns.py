@@ -14,6 +14,7 @@ more (say, training runs of one protocol), it gives each scheme's spread across 
 from __future__ import annotations
 
 import argparse
+import collections
 import math
 
 from acnet_jax import atomic_file, plots, sweep
@@ -34,6 +35,12 @@ def headline(path) -> dict:
             if len(rs) == 1 or r["e"] == max(1, k[2])}
 
 
+def mean_se(h: dict, keys) -> tuple[float, float]:
+    """The average of h's cells `keys` and its evaluation-noise standard error (independent cells)."""
+    n = len(keys)
+    return sum(h[k][0] for k in keys) / n, math.sqrt(sum(h[k][1] ** 2 for k in keys)) / n
+
+
 def compare(a: dict, b: dict) -> list[dict]:
     """Per scheme over the d > 0 cells both runs hold (a scheme with none in common is left out): the two
     averages, their difference b - a and its evaluation-noise standard error (independent cells)."""
@@ -42,10 +49,8 @@ def compare(a: dict, b: dict) -> list[dict]:
         keys = sorted(k for k in a if k[0] == s and k[2] > 0 and k in b)
         if not keys:
             continue
-        n = len(keys)
-        ma, mb = (sum(x[k][0] for k in keys) / n for x in (a, b))
-        se = math.sqrt(sum(a[k][1] ** 2 + b[k][1] ** 2 for k in keys)) / n
-        out.append({"scheme": s, "cells": n, "a": ma, "b": mb, "diff": mb - ma, "se": se})
+        (ma, sa), (mb, sb) = mean_se(a, keys), mean_se(b, keys)
+        out.append({"scheme": s, "cells": len(keys), "a": ma, "b": mb, "diff": mb - ma, "se": math.hypot(sa, sb)})
     return out
 
 
@@ -56,9 +61,8 @@ def averages(h: dict) -> list[dict]:
     for s in dict.fromkeys(k[0] for k in h):
         keys = sorted(k for k in h if k[0] == s and k[2] > 0)
         if keys:
-            n = len(keys)
-            out.append({"scheme": s, "cells": n, "mean": sum(h[k][0] for k in keys) / n,
-                        "se": math.sqrt(sum(h[k][1] ** 2 for k in keys)) / n})
+            m, se = mean_se(h, keys)
+            out.append({"scheme": s, "cells": len(keys), "mean": m, "se": se})
     return out
 
 
@@ -82,20 +86,24 @@ def spread(runs: list[dict], by_level: bool = False) -> list[dict]:
         keys = sorted(set.intersection(*(by_run[i] for i in idx)))
         if not keys:
             continue
-        n = len(keys)
-        means = {i: sum(runs[i][k][0] for k in keys) / n for i in idx}
-        ses = [math.sqrt(sum(runs[i][k][1] ** 2 for k in keys)) / n for i in idx]
+        per_run = {i: mean_se(runs[i], keys) for i in idx}
+        means = {i: x for i, (x, _) in per_run.items()}
+        ses = [se for _, se in per_run.values()]
         m = sum(means.values()) / len(idx)
         sd = math.sqrt(sum((x - m) ** 2 for x in means.values()) / (len(idx) - 1))
         se = math.sqrt(sum(x ** 2 for x in ses) / len(ses))
-        out.append({"task": task, "scheme": s, "cells": n, "runs": [means.get(i) for i in range(len(runs))],
+        out.append({"task": task, "scheme": s, "cells": len(keys), "runs": [means.get(i) for i in range(len(runs))],
                     "mean": m, "sd": sd, "se": se, "train_sd": math.sqrt(max(0.0, sd ** 2 - se ** 2))})
     return sorted(out, key=lambda r: r["task"] or "") if by_level else out
 
 
+def _what(vs: str | None) -> tuple[str, str]:
+    """What a table's numbers are, and their format: a sign for gains only (a success rate is never negative)."""
+    return (f"gain over {vs}", "+.3f") if vs else ("success", ".3f")
+
+
 def spread_md(rows: list[dict], names, vs: str | None = None) -> str:
-    what = f"gain over {vs}" if vs else "success"
-    fmt = "+.3f" if vs else ".3f"
+    what, fmt = _what(vs)
     level = bool(rows) and rows[0]["task"] is not None
     head = ["Level"] * level + [f"Scheme ({what}, avg d > 0)", "cells", *names,
                                 "mean", "SD across runs", "eval SE of a run", "training SD"]
@@ -109,15 +117,14 @@ def spread_md(rows: list[dict], names, vs: str | None = None) -> str:
 
 
 def averages_md(rows: list[dict], vs: str | None = None) -> str:
-    what = f"gain over {vs}" if vs else "success"
-    fmt = "+.3f" if vs else ".3f"  # a sign for gains only: a success rate is never negative
+    what, fmt = _what(vs)
     lines = [f"| Scheme ({what}, avg d > 0) | cells | mean | 2 x eval SE |", "|---|---|---|---|"]
     lines += [f"| {r['scheme']} | {r['cells']} | {r['mean']:{fmt}} | {2 * r['se']:.3f} |" for r in rows]
     return "\n".join(lines) + "\n"
 
 
 def table_md(rows: list[dict], names=("A", "B"), vs: str | None = None) -> str:
-    what = f"gain over {vs}" if vs else "success"
+    what = _what(vs)[0]
     a, b = names
     lines = [f"| Scheme ({what}, avg d > 0) | cells | {a} | {b} | {b} - {a} | 2 x eval SE |", "|---|---|---|---|---|---|"]
     lines += [f"| {r['scheme']} | {r['cells']} | {r['a']:.3f} | {r['b']:.3f} | {r['diff']:+.3f} | {2 * r['se']:.3f} |"
@@ -168,7 +175,7 @@ def main(argv=None) -> None:
     tasks = [{k[1] for k in h} for _, h in runs]
     if len(runs) > 1 and not args.by_level and not set.intersection(*tasks):
         raise SystemExit(f"{' and '.join(args.runs)} share no task: nothing to compare")
-    if args.by_level and not any(len([t for t in tasks if x in t]) > 1 for x in set.union(*tasks)):
+    if args.by_level and max(collections.Counter(t for ts in tasks for t in ts).values(), default=0) < 2:
         raise SystemExit(f"{' and '.join(args.runs)}: no task in two of them, nothing to compare")
     if args.vs:
         for path, h in runs:
@@ -180,7 +187,7 @@ def main(argv=None) -> None:
         rows = spread(cells, args.by_level)
         md = spread_md(rows, names, args.vs)
         if args.plot:
-            what = f"gain over {args.vs}" if args.vs else "success"
+            what = _what(args.vs)[0]
             shared = set.intersection(*({k[1] for k in h} for h in cells))  # the tasks spread() averages over
             plots.across_runs(rows, names, args.plot, f"{what} across {len(runs)} runs, {len(shared)} tasks",
                               f"{what}, avg over d > 0", paper_ref(args.vs) if args.paper else None,
