@@ -3,8 +3,9 @@ e > max(1, d) (the headline is e = max(1, d)). Over several levels, only the (d,
 the sweep holds count, each as the mean of its levels, so that a level's missing cells do not tilt a scheme.
 With --gap A --vs B it prints instead A's success minus B's at every (d, e) both hold on every level (the
 headline and the grid), with 2 x its evaluation SE; --level-d D adds each level's gap at that d, by e.
+--tasks keeps only the named levels (say, to leave out a flagged one whose every cell is 0).
 
-    python experiments/grid_means.py DIR/sweep.csv [--out DIR/grid_means.md]
+    python experiments/grid_means.py DIR/sweep.csv [--tasks a,b] [--out DIR/grid_means.md]
     python experiments/grid_means.py DIR/sweep.csv --gap acnet --vs naive [--level-d 1] [--out gap.md]
 """
 from __future__ import annotations
@@ -85,6 +86,7 @@ def main(argv=None) -> None:
     ap.add_argument("--gap", metavar="A", help="print scheme A's success minus --vs's at every (d, e) instead")
     ap.add_argument("--vs", default="naive", help="the scheme --gap subtracts (default naive)")
     ap.add_argument("--level-d", type=int, help="with --gap: each level's gap at this d, by e")
+    ap.add_argument("--tasks", help="comma-separated: only these tasks (levels) count")
     args = ap.parse_args(argv)
     if args.level_d is not None and not args.gap:
         raise SystemExit(f"--level-d {args.level_d} needs --gap (it breaks a gap down by level)")
@@ -92,6 +94,11 @@ def main(argv=None) -> None:
         rows = sweep.read_csv(args.csv)
     except ValueError as err:
         raise SystemExit(str(err)) from None
+    if args.tasks:
+        keep = set(args.tasks.split(","))
+        if absent := sorted(keep - {r["task"] for r in rows}):
+            raise SystemExit(f"--tasks: {', '.join(absent)} not in {args.csv}")
+        rows = [r for r in rows if r["task"] in keep]
     tasks = {r["task"] for r in rows}
     if args.gap:
         schemes = sorted({r["scheme"] for r in rows})

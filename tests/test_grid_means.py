@@ -39,12 +39,29 @@ def test_gap_is_per_cell_difference_with_its_noise_bar_on_cells_every_level_hold
         grid_means.gap_md(g, {"x", "y"}, "acnet", "naive", level_d=2)
 
 
-def test_gap_names_a_scheme_the_sweep_lacks(tmp_path):
+def _csv(tmp_path, cells):
+    """A sweep.csv of (task, d, e, success) naive cells."""
     from acnet_jax import sweep
     p = tmp_path / "sweep.csv"
-    sweep.write_csv([dict(benchmark="kinetix", task="x", scheme="naive", d=1, e=1, H=8, episodes=4,
-                             success=0.5, success_se=0.1, jerk=0.0, handoff_jump=0.0, mean_length=1.0)], p)
+    sweep.write_csv([dict(benchmark="kinetix", task=t, scheme="naive", d=d, e=e, H=8, episodes=4,
+                          success=s, success_se=0.1, jerk=0.0, handoff_jump=0.0, mean_length=1.0)
+                     for t, d, e, s in cells], p)
+    return p
+
+
+def test_gap_names_a_scheme_the_sweep_lacks(tmp_path):
+    p = _csv(tmp_path, [("x", 1, 1, 0.5)])
     with pytest.raises(SystemExit, match="'acnet' is not in"):
         grid_means.main([str(p), "--gap", "acnet"])
     with pytest.raises(SystemExit, match="--level-d 1 needs --gap"):
         grid_means.main([str(p), "--level-d", "1"])
+
+
+def test_tasks_keeps_only_the_named_levels(tmp_path, capsys):
+    p = _csv(tmp_path, [("x", 1, 2, 0.8), ("y", 1, 2, 0.0)])
+    grid_means.main([str(p)])
+    assert "| naive | 1 | 0.400 |" in capsys.readouterr().out
+    grid_means.main([str(p), "--tasks", "x"])
+    assert "| naive | 1 | 0.800 |" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="--tasks: z not in"):
+        grid_means.main([str(p), "--tasks", "x,z"])
