@@ -50,6 +50,15 @@ def gains(cells: dict, vs: str) -> dict:
             for k, (x, se) in cells.items() if k[0] != vs and (vs, *k[1:]) in cells}
 
 
+def pick_tasks(spec: str, have, where: str) -> set[str]:
+    """A script's --tasks value ("a,b") as a set, refused with the absent names if `have` lacks any
+    (where: how the error says what `have` is, e.g. "not in sweep.csv")."""
+    keep = {t for t in spec.split(",") if t}
+    if absent := sorted(keep - set(have)):
+        raise SystemExit(f"--tasks: {', '.join(absent)} {where}")
+    return keep
+
+
 def write_csv(rows, path) -> None:
     # 6 decimals, so that a table drawn from the csv (3 decimals) shows the exact rates' digits: 266/512 is
     # 0.519531 here and 0.520 in the table, where 4 decimals gave 0.5195 and 0.519

@@ -168,9 +168,7 @@ def main(argv=None) -> None:
         raise SystemExit("--paper marks the paper's numbers on --plot: give --plot too")
     runs = [(p, headline(p)) for p in args.runs]
     if args.tasks:
-        keep = set(args.tasks.split(","))
-        if absent := sorted(keep - {k[1] for _, h in runs for k in h}):
-            raise SystemExit(f"--tasks: {', '.join(absent)} in none of the csv files")
+        keep = sweep.pick_tasks(args.tasks, {k[1] for _, h in runs for k in h}, "in none of the csv files")
         runs = [(p, {k: v for k, v in h.items() if k[1] in keep}) for p, h in runs]
     tasks = [{k[1] for k in h} for _, h in runs]
     if len(runs) > 1 and not args.by_level and not set.intersection(*tasks):

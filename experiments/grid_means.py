@@ -95,9 +95,7 @@ def main(argv=None) -> None:
     except ValueError as err:
         raise SystemExit(str(err)) from None
     if args.tasks:
-        keep = set(args.tasks.split(","))
-        if absent := sorted(keep - {r["task"] for r in rows}):
-            raise SystemExit(f"--tasks: {', '.join(absent)} not in {args.csv}")
+        keep = sweep.pick_tasks(args.tasks, {r["task"] for r in rows}, f"not in {args.csv}")
         rows = [r for r in rows if r["task"] in keep]
     tasks = {r["task"] for r in rows}
     if args.gap:
